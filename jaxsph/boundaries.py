@@ -1,0 +1,118 @@
+"""Solid boundaries: geometry of walls and the wall-velocity models.
+
+Solid walls are represented by layers of fixed wall particles that fill one kernel support
+behind the wall surface. The surface itself is known exactly through a signed distance
+function (SDF) of the solid, positive inside the solid and negative in the fluid, so the
+*proper* no-slip condition can place the zero relative velocity on the surface rather than on
+the wall particles (Morris, Fox & Zhu 1997, Sec. 3.3):
+
+    u_j = u_w - (d_j / d_i) (u_i - u_w),   so   u_i - u_j = beta_ij (u_i - u_w),
+    beta_ij = 1 + d_j / max(d_i, dx/2),
+
+for fluid particle i at distance d_i from the surface and wall particle j at depth d_j. The
+floor on d_i bounds beta (Morris et al. cap it at 1.5; a floor at the first lattice layer is
+exact for every lattice-aligned fluid particle and still bounded by 1 + 2 support/dx).
+The *pseudo* no-slip model uses beta = 1 (the wall particles simply carry the wall velocity,
+which places the zero-velocity point at the wall particles, half a spacing behind the surface);
+*free slip* drops the wall particles from the viscous sum.
+
+Solids are frozen dataclasses (hashable, static configuration). Compose several by listing
+them in ``Config.solids``; the SDF of the union is the maximum of the members' SDFs.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+
+class AbstractSolid(abc.ABC):
+    """A solid region given by its signed distance (positive inside the solid)."""
+
+    @abc.abstractmethod
+    def sdf(self, x: Float[Array, "... 2"]) -> Float[Array, ...]:
+        """Signed distance to the surface; > 0 inside the solid, < 0 in the fluid."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SlabWalls(AbstractSolid):
+    """Two plane walls normal to ``axis``: solid below ``lower`` and above ``upper``."""
+
+    axis: int
+    lower: float
+    upper: float
+
+    def sdf(self, x):
+        c = x[..., self.axis]
+        return jnp.maximum(self.lower - c, c - self.upper)
+
+
+@dataclasses.dataclass(frozen=True)
+class BoxExterior(AbstractSolid):
+    """Everything outside the axis-aligned box [lower, upper] is solid (a closed cavity)."""
+
+    lower: tuple[float, float]
+    upper: tuple[float, float]
+
+    def sdf(self, x):
+        lo = jnp.asarray(self.lower, dtype=x.dtype)
+        hi = jnp.asarray(self.upper, dtype=x.dtype)
+        centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        q = jnp.abs(x - centre) - half
+        outside = jnp.maximum(q, 0.0)
+        # double-where keeps the gradient finite where the norm argument is zero
+        sq = jnp.sum(outside**2, axis=-1)
+        safe = jnp.where(sq > 0, sq, 1.0)
+        dist_out = jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
+        return dist_out + jnp.minimum(jnp.max(q, axis=-1), 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Disk(AbstractSolid):
+    """A solid circular cylinder of ``radius`` centred at ``center``."""
+
+    center: tuple[float, float]
+    radius: float
+
+    def sdf(self, x):
+        d = x - jnp.asarray(self.center, dtype=x.dtype)
+        sq = jnp.sum(d**2, axis=-1)
+        safe = jnp.where(sq > 0, sq, 1.0)
+        return self.radius - jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
+
+
+def solid_sdf(solids: tuple[AbstractSolid, ...], x: Float[Array, "n 2"]) -> Float[Array, " n"]:
+    """Signed distance to the union of ``solids`` (max of the members' SDFs)."""
+    values = [s.sdf(x) for s in solids]
+    out = values[0]
+    for v in values[1:]:
+        out = jnp.maximum(out, v)
+    return out
+
+
+def no_slip_factor(
+    model: str,
+    fluid_distance: Float[Array, " n"],
+    wall_depth: Float[Array, "n k"],
+    dx: float,
+) -> Float[Array, "n k"]:
+    """Factor beta_ij multiplying (u_i - u_w) for fluid i / wall j pairs in the viscous sum.
+
+    Args:
+        model: "proper", "pseudo" or "free_slip".
+        fluid_distance: distance of each particle i to the wall surface (>= 0).
+        wall_depth: depth of neighbour j behind the surface (>= 0), per pair.
+        dx: particle spacing (sets the floor of d_i).
+
+    Returns:
+        beta_ij (1 for pseudo, 0 for free slip, Morris et al. 1997 extrapolation for proper).
+    """
+    if model == "pseudo":
+        return jnp.ones_like(wall_depth)
+    if model == "free_slip":
+        return jnp.zeros_like(wall_depth)
+    d_i = jnp.maximum(fluid_distance, 0.5 * dx)[:, None]
+    return 1.0 + jnp.maximum(wall_depth, 0.0) / d_i

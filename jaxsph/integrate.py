@@ -1,0 +1,253 @@
+"""The stabilised ISPH step (Cummins & Rudman 1999 projection; Asai et al. 2012) and rollouts.
+
+One step, for fluid particles (walls keep their positions and prescribed velocities), after
+Cummins & Rudman (1999):
+
+0. advect ``x* = x^n + dt u^n``; neighbour list at x* (the only one built per step); optional
+   particle shifting (Xu et al. 2009) of x* with a Taylor correction of u^n and p^n;
+1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
+   configured no-slip model);
+2. pressure at x*: ``<lap p> = rho0/dt <div u*> + alpha (rho0 - rho*)/dt^2`` (seed Eq. 1, with
+   the summation density at x*);
+3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
+4. ``x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2`` and periodic wrap.
+
+Only the components a configuration needs are traced: no correction matrix for the sum or
+difference models, no shifting pass when shifting is off, no wall terms without walls, no body
+force unless ``Config.body_force``.
+
+``make_step(config)`` returns ``step(state, params) -> (state, diagnostics)``. Once
+``state.status`` is non-zero the step returns the state unchanged (the failing state is kept
+for diagnosis) and the driver stops. ``rollout`` scans the step; it is pure and un-jitted, so
+``grad``/``vmap``/``jit`` compose outside it.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from jaxsph import boundaries, operators, pressure, shifting
+from jaxsph.neighbors import find_neighbors, wrap_periodic
+from jaxsph.state import Config, Params, State, Status
+
+CG_FAIL_FACTOR = 10.0  # flag CG_NOT_CONVERGED when the true residual exceeds this x cg_tol
+
+
+class StepDiagnostics(eqx.Module):
+    """Per-step scalars recorded in the time history."""
+
+    time: Float[Array, ""]
+    kinetic_energy: Float[Array, ""]
+    max_speed: Float[Array, ""]
+    cg_residual: Float[Array, ""]
+    density_error: Float[Array, ""]
+    status: Array
+
+
+def uses_correction(config: Config) -> bool:
+    return config.gradient_model in ("corrected", "blend")
+
+
+def particle_volume(config: Config, state: State, density, params: Params):
+    """V = m / rho for fluid (summation density) and m / rho0 for walls."""
+    rho = jnp.where(state.is_fluid, density, params.density)
+    return state.mass / rho, rho
+
+
+def kernel_gradient_for(config: Config, pairs, volume):
+    """(correction matrix or None, kernel gradient used by divergence and gradients)."""
+    if uses_correction(config):
+        correction = operators.correction_matrix(pairs, volume)
+        return correction, operators.corrected_kernel_gradient(pairs, correction)
+    return None, pairs.grad_w
+
+
+def viscous_acceleration(config: Config, state: State, pairs, lap_coeff, params: Params):
+    """nu <lap u>_i with wall pairs through the no-slip model (Morris et al. 1997)."""
+    u = state.velocity
+    du = u[:, None, :] - pairs.gather(u)
+    if config.has_walls:
+        sdf = boundaries.solid_sdf(config.solids, state.position)
+        beta = boundaries.no_slip_factor(
+            config.wall_velocity_model, -sdf, pairs.gather(sdf), config.dx
+        )
+        wall_j = pairs.gather(state.is_wall)
+        du = jnp.where(wall_j[..., None], beta[..., None] * du, du)
+    return params.viscosity * jnp.sum(lap_coeff[..., None] * du, axis=1)
+
+
+def make_step(config: Config):
+    """Build the ISPH step for a static configuration."""
+
+    def step(state: State, params: Params) -> tuple[State, StepDiagnostics]:
+        fluid, active = state.is_fluid, state.active
+        dt = params.dt
+        # 0. advect to the intermediate positions x* = x^n + dt u^n (Cummins & Rudman 1999)
+        x_star = jnp.where(fluid[:, None], state.position + dt * state.velocity, state.position)
+        state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_star))
+        nbrs = find_neighbors(config, state.position, active)
+        pairs = operators.pair_geometry(config, state.position, nbrs)
+
+        if config.shifting:
+            rho = operators.summation_density(config, pairs, state.mass, active)
+            volume, _ = particle_volume(config, state, rho, params)
+            correction = operators.correction_matrix(pairs, volume)
+            speed = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
+            shift = shifting.shifting_displacement(
+                pairs, fluid, speed, dt, params.shift_coefficient, config.dx
+            )
+            velocity, p_old = shifting.taylor_correct(
+                pairs, correction, volume, shift, state.velocity, state.pressure
+            )
+            state = eqx.tree_at(
+                lambda s: (s.position, s.velocity, s.pressure),
+                state,
+                (wrap_periodic(config, state.position + shift), velocity, p_old),
+            )
+            pairs = operators.pair_geometry(config, state.position, nbrs)
+
+        rho = operators.summation_density(config, pairs, state.mass, active)
+        volume, rho_model = particle_volume(config, state, rho, params)
+        correction, grad_kernel = kernel_gradient_for(config, pairs, volume)
+        lap_coeff = operators.laplacian_coefficients(config, pairs, volume)
+
+        # 1. predictor
+        accel = viscous_acceleration(config, state, pairs, lap_coeff, params)
+        if config.body_force:
+            accel = accel + params.body_force
+        u_star = jnp.where(fluid[:, None], state.velocity + dt * accel, state.velocity)
+
+        # 2. pressure Poisson equation (seed Eq. 1)
+        div = operators.divergence(pairs, u_star, volume, grad_kernel)
+        source = params.density / dt * div + params.alpha * (params.density - rho) / dt**2
+        unknown = fluid | state.is_wall
+        p, residual = pressure.solve_pressure(
+            pairs,
+            lap_coeff,
+            volume,
+            source,
+            unknown=unknown,
+            source_rows=fluid,
+            x0=state.pressure,
+            tol=config.cg_tol,
+            maxiter=config.cg_maxiter,
+        )
+
+        # 3. corrector; 4. x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2 = x* + dt (u^{n+1} - u^n) / 2
+        a_p = operators.pressure_acceleration(
+            config, pairs, p, rho_model, state.mass, correction, params.gradient_blend
+        )
+        u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
+        x_new = state.position + 0.5 * dt * (u_new - state.velocity)
+        x_new = wrap_periodic(config, jnp.where(fluid[:, None], x_new, state.position))
+
+        status = state.status | nbrs.status | health_bits(config, state, x_new, u_new, residual)
+        new = State(
+            position=x_new,
+            velocity=u_new,
+            pressure=p,
+            density=rho,
+            mass=state.mass,
+            kind=state.kind,
+            time=state.time + dt,
+            step=state.step + 1,
+            status=status,
+        )
+        speed2 = jnp.sum(u_new**2, axis=-1)
+        diag = StepDiagnostics(
+            time=new.time,
+            kinetic_energy=0.5 * jnp.sum(jnp.where(fluid, state.mass * speed2, 0.0)),
+            max_speed=jnp.sqrt(jnp.max(jnp.where(fluid, speed2, 0.0))),
+            cg_residual=residual,
+            density_error=jnp.max(jnp.where(fluid, jnp.abs(rho / params.density - 1.0), 0.0)),
+            status=status,
+        )
+        return new, diag
+
+    return step
+
+
+def skipped_diagnostics(state: State) -> StepDiagnostics:
+    """Diagnostics of a step that was not taken (stopped run or past ``stop_at``)."""
+    zero = jnp.zeros((), dtype=state.time.dtype)
+    return StepDiagnostics(
+        time=state.time,
+        kinetic_energy=zero,
+        max_speed=zero,
+        cg_residual=zero,
+        density_error=zero,
+        status=state.status,
+    )
+
+
+def health_bits(config: Config, state: State, x_new, u_new, residual) -> Array:
+    """Status bits for non-finite values, escaped particles and an unconverged PPE."""
+    fluid = state.is_fluid
+    finite = jnp.all(jnp.where(fluid[:, None], jnp.isfinite(x_new) & jnp.isfinite(u_new), True))
+    outside = jnp.zeros((), dtype=bool)
+    for axis in range(2):
+        if not config.periodic[axis]:
+            c = x_new[:, axis]
+            outside = outside | jnp.any(
+                fluid & ((c < config.lower[axis]) | (c > config.upper[axis]))
+            )
+    if config.has_walls:
+        inside_solid = boundaries.solid_sdf(config.solids, x_new) > 0.5 * config.dx
+        outside = outside | jnp.any(fluid & inside_solid)
+    cg_failed = ~(residual <= CG_FAIL_FACTOR * config.cg_tol)  # NaN residual counts as failed
+    return (
+        jnp.where(finite, 0, Status.NONFINITE)
+        | jnp.where(outside, Status.OUT_OF_DOMAIN, 0)
+        | jnp.where(cg_failed, Status.CG_NOT_CONVERGED, 0)
+    ).astype(jnp.int32)
+
+
+def rollout(
+    config: Config,
+    state: State,
+    params: Params,
+    n_steps: int,
+    *,
+    stop_at: Array | int | None = None,
+    checkpoint: bool = False,
+    throw: bool = False,
+) -> tuple[State, StepDiagnostics, Array]:
+    """Advance up to ``n_steps`` steps with ``lax.scan``.
+
+    A step is taken only while ``state.status == 0`` and ``state.step < stop_at``; otherwise
+    the state is carried unchanged (``lax.cond``: nothing is computed for skipped steps, except
+    under ``vmap`` where both branches run). So a run that fails keeps its failing state, and a
+    fixed chunk length can end exactly on the requested step.
+
+    Args:
+        config: static configuration.
+        state, params: initial state and parameters.
+        n_steps: scan length (static).
+        stop_at: absolute step index at which to stop (default: no limit).
+        checkpoint: recompute each step in reverse mode (``jax.checkpoint``): O(1) memory per
+            step instead of every intermediate.
+        throw: raise (``eqx.error_if``, works under jit) if the final status is non-zero.
+            Sweeps use ``throw=False`` and read ``status`` per member.
+
+    Returns:
+        (final state, stacked per-step diagnostics, per-step flag "step was taken").
+    """
+    step = make_step(config)
+    if checkpoint:
+        step = jax.checkpoint(step)
+    limit = jnp.iinfo(jnp.int32).max if stop_at is None else stop_at
+
+    def body(s, _):
+        take = (s.status == 0) & (s.step < limit)
+        new, diag = jax.lax.cond(
+            take, lambda st: step(st, params), lambda st: (st, skipped_diagnostics(st)), s
+        )
+        return new, (diag, take)
+
+    final, (diags, taken) = jax.lax.scan(body, state, None, length=n_steps)
+    if throw:
+        final = eqx.error_if(final, final.status != 0, "jaxsph: the run stopped unhealthy")
+    return final, diags, taken

@@ -1,0 +1,188 @@
+"""SPH operators on masked [N, K] neighbour arrays.
+
+Notation (per pair i, j): ``r_ij = x_i - x_j`` (minimum image), ``r = |r_ij|``,
+``W_ij = W(r, h)``, ``grad W_ij = dW/dr r_ij / r`` (gradient with respect to x_i),
+``V_j = m_j / rho_j`` the particle volume. Every pair quantity is zero in padded slots, so a
+plain row sum over the K axis is the SPH sum over neighbours.
+
+Implemented discretisations (2D):
+* density summation ``rho_i = sum_j m_j W_ij`` (self term included);
+* correction matrix (Oger et al. 2007; seed Eq. 4) ``L_i = (sum_j V_j grad W_ij (x) (x_j -
+  x_i))^-1``, identity where the moment matrix is near-singular (|det| below a threshold);
+* pressure-gradient models (seed Eqs. 2-4) and a blend of the sum and corrected models;
+* divergence ``<div u>_i = sum_j V_j (u_j - u_i) . G_ij`` with G = grad W or L_i grad W;
+* Morris et al. (1997) Laplacian ``<lap f>_i = sum_j V_j F_ij (f_i - f_j)`` with
+  ``F_ij = 2 r_ij . grad W_ij / (r^2 + eta^2)``, optionally renormalised per pair by
+  ``(kappa_i + kappa_j) / 2``, ``kappa_i = -2 / sum_j V_j r_ij . grad W_ij`` (exact for
+  quadratics on the current arrangement, symmetric so the PPE stays SPD).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxsph.neighbors import Neighbors, displacement
+from jaxsph.state import Config
+
+ETA2_OVER_H2 = 1e-4  # eta^2 / h^2 regularisation of the Morris Laplacian
+DET_MIN = 0.1  # moment matrices with |det| below this fall back to the identity
+KAPPA_RANGE = (0.5, 2.0)  # bounds on the Laplacian renormalisation factor
+
+
+class Pairs(eqx.Module):
+    """Geometry of every neighbour pair; zero in padded slots."""
+
+    index: Int[Array, "n k"]
+    mask: Bool[Array, "n k"]
+    r_ij: Float[Array, "n k 2"]
+    dist: Float[Array, "n k"]
+    w: Float[Array, "n k"]
+    grad_w: Float[Array, "n k 2"]
+
+    def gather(self, field: Array) -> Array:
+        """Neighbour values field[j] (real data in padded slots: mask before summing)."""
+        return field[self.index]
+
+
+def pair_geometry(config: Config, position: Float[Array, "n 2"], nbrs: Neighbors) -> Pairs:
+    """Distances, kernel values and kernel gradients for each neighbour pair."""
+    x_j = position[nbrs.index]
+    r_ij = displacement(config, position[:, None, :], x_j)
+    r2 = jnp.sum(r_ij * r_ij, axis=-1)
+    ok = nbrs.mask & (r2 > 0)
+    # double where: sqrt and 1/r stay finite (and NaN-free in reverse mode) in padded slots
+    safe_r2 = jnp.where(ok, r2, 1.0)
+    dist = jnp.where(ok, jnp.sqrt(safe_r2), 0.0)
+    safe_dist = jnp.where(ok, dist, 1.0)
+    kernel, h = config.kernel, config.h
+    w = jnp.where(ok, kernel.w(safe_dist, h), 0.0)
+    dw = jnp.where(ok, kernel.dw_dr(safe_dist, h), 0.0)
+    grad_w = (dw / safe_dist)[..., None] * r_ij
+    grad_w = jnp.where(ok[..., None], grad_w, 0.0)
+    r_ij = jnp.where(ok[..., None], r_ij, 0.0)
+    return Pairs(index=nbrs.index, mask=ok, r_ij=r_ij, dist=dist, w=w, grad_w=grad_w)
+
+
+def row_sum(values: Array) -> Array:
+    """Sum over the neighbour axis (axis 1)."""
+    return jnp.sum(values, axis=1)
+
+
+def summation_density(
+    config: Config, pairs: Pairs, mass: Float[Array, " n"], active: Bool[Array, " n"]
+) -> Float[Array, " n"]:
+    """rho_i = m_i W(0) + sum_j m_j W_ij (Monaghan 1992)."""
+    w0 = config.kernel.w(jnp.zeros((), dtype=mass.dtype), config.h)
+    rho = mass * w0 + row_sum(pairs.gather(mass) * pairs.w)
+    return jnp.where(active, rho, 1.0)
+
+
+def correction_matrix(pairs: Pairs, volume: Float[Array, " n"]) -> Float[Array, "n 2 2"]:
+    """Oger et al. (2007) correction L_i = (sum_j V_j grad W_ij (x) (x_j - x_i))^-1 (Eq. 4).
+
+    Falls back to the identity where |det| < DET_MIN (too few or one-sided neighbours).
+    """
+    v_j = pairs.gather(volume)[..., None, None]
+    moment = -jnp.sum(v_j * pairs.grad_w[..., :, None] * pairs.r_ij[..., None, :], axis=1)
+    a, b = moment[:, 0, 0], moment[:, 0, 1]
+    c, d = moment[:, 1, 0], moment[:, 1, 1]
+    det = a * d - b * c
+    ok = jnp.abs(det) > DET_MIN
+    safe_det = jnp.where(ok, det, 1.0)
+    inverse = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2)
+    inverse = inverse / safe_det[:, None, None]
+    eye = jnp.broadcast_to(jnp.eye(2, dtype=moment.dtype), moment.shape)
+    return jnp.where(ok[:, None, None], inverse, eye)
+
+
+def corrected_kernel_gradient(pairs: Pairs, correction: Float[Array, "n 2 2"]):
+    """gradtilde W_ij = L_i grad W_ij (seed Eq. 4)."""
+    return jnp.einsum("nab,nkb->nka", correction, pairs.grad_w)
+
+
+def difference_gradient(
+    pairs: Pairs,
+    field: Float[Array, " n"] | Float[Array, "n c"],
+    volume: Float[Array, " n"],
+    kernel_gradient: Float[Array, "n k 2"],
+) -> Array:
+    """<grad f>_i = sum_j V_j (f_j - f_i) G_ij (seed Eq. 3 without the 1/rho_i).
+
+    For a vector field [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a.
+    """
+    v_j = pairs.gather(volume)
+    df = pairs.gather(field) - field[:, None, ...]
+    weight = (v_j * pairs.mask)[..., None]
+    if field.ndim == 1:
+        return jnp.sum((weight * df[..., None]) * kernel_gradient, axis=1)
+    return jnp.sum((weight[..., None] * df[..., :, None]) * kernel_gradient[..., None, :], axis=1)
+
+
+def sum_pressure_acceleration(
+    pairs: Pairs,
+    pressure: Float[Array, " n"],
+    density: Float[Array, " n"],
+    mass: Float[Array, " n"],
+) -> Float[Array, "n 2"]:
+    """-<grad p / rho>_i of the symmetric sum model (seed Eq. 2)."""
+    p_over_rho2 = pressure / density**2
+    coeff = pairs.gather(mass) * (pairs.gather(p_over_rho2) + p_over_rho2[:, None]) * pairs.mask
+    return -jnp.sum(coeff[..., None] * pairs.grad_w, axis=1)
+
+
+def pressure_acceleration(
+    config: Config,
+    pairs: Pairs,
+    pressure: Float[Array, " n"],
+    density: Float[Array, " n"],
+    mass: Float[Array, " n"],
+    correction: Float[Array, "n 2 2"] | None,
+    blend: Float[Array, ""],
+) -> Float[Array, "n 2"]:
+    """-grad p / rho with the configured gradient model (seed Eqs. 2-4)."""
+    model = config.gradient_model
+    if model == "sum":
+        return sum_pressure_acceleration(pairs, pressure, density, mass)
+    volume = mass / density
+    kernel_gradient = (
+        pairs.grad_w if model == "difference" else corrected_kernel_gradient(pairs, correction)
+    )
+    diff = -difference_gradient(pairs, pressure, volume, kernel_gradient) / density[:, None]
+    if model == "blend":
+        summed = sum_pressure_acceleration(pairs, pressure, density, mass)
+        return (1.0 - blend) * summed + blend * diff
+    return diff
+
+
+def divergence(
+    pairs: Pairs,
+    velocity: Float[Array, "n 2"],
+    volume: Float[Array, " n"],
+    kernel_gradient: Float[Array, "n k 2"],
+) -> Float[Array, " n"]:
+    """<div u>_i = sum_j V_j (u_j - u_i) . G_ij."""
+    du = pairs.gather(velocity) - velocity[:, None, :]
+    weight = pairs.gather(volume) * pairs.mask
+    return jnp.sum(weight * jnp.sum(du * kernel_gradient, axis=-1), axis=1)
+
+
+def laplacian_coefficients(
+    config: Config, pairs: Pairs, volume: Float[Array, " n"]
+) -> Float[Array, "n k"]:
+    """Pair coefficients V_j F_ij of the Morris Laplacian, <lap f>_i = sum_j c_ij (f_i - f_j).
+
+    With ``config.laplacian_renormalised`` the coefficient is scaled by (kappa_i + kappa_j)/2.
+    Non-positive on valid pairs (F_ij < 0 because dW/dr <= 0).
+    """
+    eta2 = ETA2_OVER_H2 * config.h**2
+    r_dot_grad = jnp.sum(pairs.r_ij * pairs.grad_w, axis=-1)
+    f_ij = 2.0 * r_dot_grad / (pairs.dist**2 + eta2)
+    v_j = pairs.gather(volume) * pairs.mask
+    if config.laplacian_renormalised:
+        moment = jnp.sum(v_j * r_dot_grad, axis=1)  # -2 on a full, uniform support
+        safe = jnp.where(moment < 0, moment, -2.0)
+        kappa = jnp.clip(-2.0 / safe, *KAPPA_RANGE)
+        f_ij = f_ij * 0.5 * (kappa[:, None] + pairs.gather(kappa))
+    return v_j * f_ij

@@ -1,0 +1,110 @@
+"""Pressure Poisson equation of stabilised ISPH (seed Eq. 1; Asai et al. 2012).
+
+    <lap p^{n+1}>_i = rho0/dt <div u*>_i + alpha (rho0 - <rho^n>_i) / dt^2
+
+is discretised with the Morris Laplacian, ``<lap p>_i = sum_j c_ij (p_i - p_j)`` (see
+``operators.laplacian_coefficients``), and solved matrix-free with
+``jax.scipy.sparse.linalg.cg``.
+
+Sign convention and symmetry: row i is multiplied by ``-V_i``, giving
+
+    (A p)_i = sum_j a_ij (p_i - p_j),   a_ij = -V_i c_ij = -V_i V_j F_ij kappa_ij >= 0,
+
+a weighted graph Laplacian whose entries are exactly symmetric, hence symmetric positive
+semi-definite. Rows of inactive slots are the identity with zero right-hand side. Wall
+particles are unknowns with a zero source (their pressure is the harmonic extension of the
+fluid pressure: a discrete homogeneous Neumann condition). In periodic and closed boxes the
+constant null space is removed by adding ``eps * 1 1^T / n`` over the unknowns and projecting
+the source to zero mean: the regularised operator is SPD and its solution is the zero-mean
+solution of the singular one.
+
+``cg`` reports nothing about convergence (``info`` is None), so the true relative residual
+``|b - A p| / |b|`` is computed after the solve and returned. Warm start: previous pressure.
+Preconditioner: Jacobi. Reverse mode differentiates through the solve by the adjoint CG solve
+(``lax.custom_linear_solve``), which is exact because the operator is symmetric.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import jax.scipy.sparse.linalg as jsl
+from jaxtyping import Array, Bool, Float
+
+from jaxsph.operators import Pairs
+
+
+def poisson_operator(
+    pairs: Pairs,
+    laplacian_coeff: Float[Array, "n k"],
+    volume: Float[Array, " n"],
+    unknown: Bool[Array, " n"],
+    gauge: bool,
+):
+    """Return (matvec, diagonal) of the SPD PPE operator A over the unknown rows.
+
+    Args:
+        pairs: neighbour pairs.
+        laplacian_coeff: c_ij = V_j F_ij (kappa_ij) from ``laplacian_coefficients``.
+        volume: particle volumes V_i.
+        unknown: rows solved for; other rows are identity rows.
+        gauge: remove the constant null space (no Dirichlet row exists).
+    """
+    coupled = unknown[:, None] & pairs.gather(unknown) & pairs.mask
+    a_ij = jnp.where(coupled, -volume[:, None] * laplacian_coeff, 0.0)
+    diagonal = jnp.sum(a_ij, axis=1)
+    n_unknown = jnp.maximum(jnp.sum(unknown), 1)
+    eps = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown  # mean diagonal
+    if gauge:
+        diagonal = diagonal + eps / n_unknown
+    diagonal = jnp.where(unknown, diagonal, 1.0)
+
+    def matvec(x):
+        ax = jnp.sum(a_ij * (x[:, None] - pairs.gather(x)), axis=1)
+        if gauge:
+            ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown
+        return jnp.where(unknown, ax, x)
+
+    return matvec, diagonal
+
+
+def solve_pressure(
+    pairs: Pairs,
+    laplacian_coeff: Float[Array, "n k"],
+    volume: Float[Array, " n"],
+    source: Float[Array, " n"],
+    *,
+    unknown: Bool[Array, " n"],
+    source_rows: Bool[Array, " n"],
+    x0: Float[Array, " n"],
+    tol: float,
+    maxiter: int,
+) -> tuple[Float[Array, " n"], Float[Array, ""]]:
+    """Solve <lap p>_i = source_i on ``source_rows`` (zero source on the other unknowns).
+
+    The constant null space is removed (zero-mean pressure over the unknowns).
+
+    Args:
+        pairs, laplacian_coeff, volume: as for ``poisson_operator``.
+        source: right-hand side of seed Eq. 1 per particle.
+        unknown: rows solved for (fluid and wall particles).
+        source_rows: unknown rows that carry ``source`` (fluid); other unknowns get zero.
+        x0: warm start.
+        tol, maxiter: CG relative tolerance and iteration budget.
+
+    Returns:
+        (pressure, true relative residual |b - A p| / |b|).
+    """
+    matvec, diagonal = poisson_operator(pairs, laplacian_coeff, volume, unknown, gauge=True)
+    b = jnp.where(source_rows, -volume * source, 0.0)
+    n_rows = jnp.maximum(jnp.sum(source_rows), 1)
+    b = jnp.where(source_rows, b - jnp.sum(b) / n_rows, 0.0)
+    x0 = jnp.where(unknown, x0, 0.0)
+    x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=lambda r: r / diagonal)
+    return x, relative_residual(matvec, x, b)
+
+
+def relative_residual(matvec, x: Array, b: Array) -> Float[Array, ""]:
+    """|b - A x| / |b| (0 when b = 0)."""
+    b_norm = jnp.linalg.norm(b)
+    safe = jnp.where(b_norm > 0, b_norm, 1.0)
+    return jnp.where(b_norm > 0, jnp.linalg.norm(b - matvec(x)) / safe, 0.0)

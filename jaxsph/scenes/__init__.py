@@ -1,0 +1,49 @@
+"""Scenes: initial conditions, static configuration and metrics of each test case."""
+
+from __future__ import annotations
+
+from jaxsph.scenes import cavity, poiseuille, taylor_green
+from jaxsph.scenes._spec import Parameter, ParameterError, Scene, SceneSpec, numerics_parameters
+
+SCENES: dict[str, SceneSpec] = {
+    "taylor-green": SceneSpec(
+        name="taylor-green",
+        doc="Taylor-Green vortex in the unit periodic box (U = 1); analytic decay",
+        parameters=numerics_parameters(
+            nx=50, nx_min=8, re=100.0, t_end=1.0, shifting=True, no_slip=False
+        ),
+        build=taylor_green.build,
+    ),
+    "poiseuille": SceneSpec(
+        name="poiseuille",
+        doc="body-force-driven channel between no-slip walls, from rest; series solution",
+        parameters=numerics_parameters(
+            nx=20, nx_min=6, re=10.0, t_end=10.0, shifting=False, no_slip=True
+        ),
+        build=poiseuille.build,
+    ),
+    "lid-driven-cavity": SceneSpec(
+        name="lid-driven-cavity",
+        doc="unit square cavity with a moving lid; Ghia et al. 1982 centreline data at Re 100",
+        parameters=numerics_parameters(
+            nx=50, nx_min=10, re=100.0, t_end=20.0, shifting=True, no_slip=True
+        ),
+        build=cavity.build,
+    ),
+}
+
+
+def get(name: str) -> SceneSpec:
+    """The scene called ``name``; unknown names are a ``ParameterError`` listing the scenes."""
+    if name not in SCENES:
+        raise ParameterError(f"unknown scene '{name}'; available: {', '.join(SCENES)}")
+    return SCENES[name]
+
+
+def build(name: str, overrides: dict | None = None) -> Scene:
+    """Resolve and validate parameters, then build the scene (nothing is compiled yet)."""
+    spec = get(name)
+    return spec.build(spec.resolve(overrides))
+
+
+__all__ = ["SCENES", "Parameter", "ParameterError", "Scene", "SceneSpec", "build", "get"]

@@ -1,0 +1,274 @@
+"""Scene parameters: declaration, parsing, validation and the shared numerical settings.
+
+Every scene declares its parameters (name, default, allowed range or choices, meaning). Values
+given on the command line (``--set k=v``) or to the Python API are parsed and validated here,
+before anything is traced or compiled, and every error names the parameter and its allowed
+range. The same declarations feed ``jaxsph scenes``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from jaxsph.kernels import KERNELS
+from jaxsph.state import GRADIENT_MODELS, PRECISIONS, WALL_VELOCITY_MODELS, Config, Params, State
+
+VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
+CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
+
+
+class ParameterError(ValueError):
+    """A scene parameter is unknown or outside its allowed range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Parameter:
+    """One scene parameter. ``low``/``high`` are inclusive unless ``low_open``."""
+
+    name: str
+    default: Any
+    doc: str
+    type: type = float
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    choices: tuple | None = None
+
+    @property
+    def allowed(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(str(c) for c in self.choices)
+        if self.type is bool:
+            return "true or false"
+        kind = "an integer" if self.type is int else "a number"
+        lo = "-inf" if self.low is None else f"{self.low:g}"
+        hi = "inf" if self.high is None else f"{self.high:g}"
+        bracket = "(" if self.low_open else "["
+        return f"{kind} in {bracket}{lo}, {hi}]"
+
+    def parse(self, raw: Any) -> Any:
+        """Convert ``raw`` (a string from the CLI or a Python value) and check its range."""
+        try:
+            value = self._convert(raw)
+        except (TypeError, ValueError):
+            raise ParameterError(self._message(raw)) from None
+        if self.choices is not None and value not in self.choices:
+            raise ParameterError(self._message(raw))
+        if self.type in (int, float):
+            if not math.isfinite(value):
+                raise ParameterError(self._message(raw))
+            too_low = self.low is not None and (
+                value <= self.low if self.low_open else value < self.low
+            )
+            too_high = self.high is not None and value > self.high
+            if too_low or too_high:
+                raise ParameterError(self._message(raw))
+        return value
+
+    def _convert(self, raw):
+        if self.type is bool:
+            if isinstance(raw, bool):
+                return raw
+            text = str(raw).strip().lower()
+            if text in ("1", "true", "yes", "on"):
+                return True
+            if text in ("0", "false", "no", "off"):
+                return False
+            raise ValueError(raw)
+        if self.type is int:
+            if isinstance(raw, float) and not raw.is_integer():
+                raise ValueError(raw)
+            return int(str(raw).strip()) if isinstance(raw, str) else int(raw)
+        if self.type is float:
+            if isinstance(raw, bool):
+                raise ValueError(raw)
+            return float(raw)
+        return str(raw).strip()
+
+    def _message(self, raw) -> str:
+        return f"parameter '{self.name}' must be {self.allowed}; got {raw!r}"
+
+
+def numerics_parameters(
+    *, nx: int, nx_min: int, re: float, t_end: float, shifting: bool, no_slip: bool
+) -> tuple[Parameter, ...]:
+    """Parameters shared by the ISPH scenes (defaults differ per scene)."""
+    params = [
+        Parameter("nx", nx, "particles per side (or across the channel)", int, nx_min, 2000),
+        Parameter("re", re, "Reynolds number", float, 0.0, 1e5, low_open=True),
+        Parameter("t_end", t_end, "simulated end time", float, 0.0, 1e6, low_open=True),
+        Parameter("precision", "float64", "floating-point precision", str, choices=PRECISIONS),
+        Parameter("kernel", "wendland_c2", "smoothing kernel", str, choices=tuple(KERNELS)),
+        Parameter("h_over_dx", 1.3, "smoothing length h / dx", float, 1.0, 2.5),
+        Parameter(
+            "cfl",
+            0.25,
+            "advective time-step factor: dt = cfl h / U",
+            float,
+            0,
+            CFL_MAX,
+            low_open=True,
+        ),
+        Parameter(
+            "dt", 0.0, "explicit time step (0 = from the CFL and viscous limits)", float, 0.0, 1e3
+        ),
+        Parameter(
+            "gradient_model",
+            "corrected",
+            "pressure-gradient model (seed Eqs. 2-4)",
+            str,
+            choices=GRADIENT_MODELS,
+        ),
+        Parameter(
+            "gradient_blend",
+            1.0,
+            "blend weight b for gradient_model=blend (0 = sum, 1 = corrected)",
+            float,
+            0.0,
+            1.0,
+        ),
+        Parameter(
+            "alpha", 0.0, "density-relaxation coefficient of the PPE (seed Eq. 1)", float, 0.0, 1.0
+        ),
+        Parameter("shifting", shifting, "Xu et al. 2009 particle shifting", bool),
+        Parameter("shift_coefficient", 0.04, "shifting coefficient C", float, 0.0, 1.0),
+        Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
+        Parameter(
+            "cg_tol",
+            0.0,
+            "PPE relative tolerance (0 = 1e-8 in float64, 1e-4 in float32)",
+            float,
+            0.0,
+            0.1,
+        ),
+        Parameter("cg_maxiter", 1000, "PPE iteration budget", int, 1, 100_000),
+        Parameter("max_neighbors", 32, "neighbour slots per particle", int, 4, 512),
+        Parameter("cell_capacity", 16, "particle slots per cell of the cell list", int, 2, 512),
+        Parameter(
+            "capacity", 0, "particle slots (0 = exactly the particles needed)", int, 0, 10_000_000
+        ),
+        Parameter("snapshots", 10, "number of snapshots written over the run", int, 0, 10_000),
+    ]
+    if no_slip:
+        params.append(
+            Parameter("no_slip", "proper", "wall velocity model", str, choices=WALL_VELOCITY_MODELS)
+        )
+    return tuple(params)
+
+
+@dataclasses.dataclass
+class Scene:
+    """A built scene: everything needed to run it, plus how to score the result.
+
+    Attributes:
+        name: scene name.
+        values: every resolved parameter value (what ``summary.json`` records as params).
+        config, params, state: static configuration, differentiable parameters, initial state.
+        n_steps: number of steps to reach ``values['t_end']``.
+        dt_limits: the advective and viscous time-step limits that set dt.
+        metrics: ``metrics(initial, final, history) -> dict``, the headline numbers.
+    """
+
+    name: str
+    values: dict
+    config: Config
+    params: Params
+    state: State
+    n_steps: int
+    dt_limits: dict
+    metrics: Callable[[State, State, dict], dict]
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    name: str
+    doc: str
+    parameters: tuple[Parameter, ...]
+    build: Callable[[dict], Scene]
+
+    def resolve(self, overrides: dict | None = None) -> dict:
+        """Defaults updated with validated ``overrides``; unknown names are errors."""
+        by_name = {p.name: p for p in self.parameters}
+        values = {p.name: p.default for p in self.parameters}
+        for key, raw in (overrides or {}).items():
+            if key not in by_name:
+                known = ", ".join(sorted(by_name))
+                raise ParameterError(
+                    f"unknown parameter '{key}' for scene '{self.name}'; known: {known}"
+                )
+            values[key] = by_name[key].parse(raw)
+        return values
+
+
+def time_step(values: dict, *, h: float, u_ref: float, viscosity: float) -> tuple[float, dict]:
+    """dt from the advective (cfl h / U) and viscous (0.125 h^2 / nu) limits, or the explicit
+    ``values['dt']`` checked against the hard limits (h / U and 0.125 h^2 / nu)."""
+    advective = values["cfl"] * h / u_ref
+    viscous = VISCOUS_DT_FACTOR * h**2 / viscosity
+    limits = {"dt_advective": advective, "dt_viscous": viscous}
+    if values["dt"] > 0:
+        hard = min(CFL_MAX * h / u_ref, viscous)
+        if values["dt"] > hard * (1 + 1e-12):
+            raise ParameterError(
+                f"parameter 'dt' must be in (0, {hard:.6g}] (the stability limit: "
+                f"min(h/U = {CFL_MAX * h / u_ref:.6g}, 0.125 h^2/nu = {viscous:.6g})); "
+                f"got {values['dt']!r}"
+            )
+        return values["dt"], limits
+    return min(advective, viscous), limits
+
+
+def steps_for(t_end: float, dt_max: float) -> tuple[int, float]:
+    """Smallest step count with dt <= dt_max that lands exactly on t_end."""
+    n = max(1, math.ceil(t_end / dt_max - 1e-9))
+    return n, t_end / n
+
+
+def checked_capacity(values: dict, n_particles: int) -> int:
+    cap = values["capacity"]
+    if cap == 0:
+        return n_particles
+    if cap < n_particles:
+        raise ParameterError(
+            f"parameter 'capacity' must be 0 (auto) or >= {n_particles} (the particles this "
+            f"scene needs); got {cap}"
+        )
+    return cap
+
+
+def support_radius(values: dict, dx: float) -> float:
+    """Kernel support radius for the resolved parameters and spacing dx."""
+    return KERNELS[values["kernel"]].support * values["h_over_dx"] * dx
+
+
+def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
+    """Config from the shared numerical parameters plus scene geometry ``kwargs``."""
+    cg_tol = values["cg_tol"] or (1e-8 if values["precision"] == "float64" else 1e-4)
+    return Config(
+        capacity=capacity,
+        dx=dx,
+        h_over_dx=values["h_over_dx"],
+        kernel=KERNELS[values["kernel"]],
+        max_neighbors=values["max_neighbors"],
+        cell_capacity=values["cell_capacity"],
+        gradient_model=values["gradient_model"],
+        laplacian_renormalised=values["laplacian_renormalised"],
+        wall_velocity_model=values.get("no_slip", "proper"),
+        shifting=values["shifting"],
+        cg_tol=cg_tol,
+        cg_maxiter=values["cg_maxiter"],
+        precision=values["precision"],
+        **kwargs,
+    )
+
+
+def lattice(nx: int, ny: int, dx: float, origin=(0.0, 0.0)) -> np.ndarray:
+    """Cell-centred square lattice: nx * ny points at origin + (i + 1/2, j + 1/2) dx."""
+    i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    pts = np.stack([(i.ravel() + 0.5) * dx + origin[0], (j.ravel() + 0.5) * dx + origin[1]], 1)
+    return pts

@@ -1,0 +1,105 @@
+"""Lid-driven cavity: unit square, lid (top wall) moving at U = 1, Re = U L / nu.
+
+Wall particles fill one kernel support outside the square on every side; those above the
+square (y > 1, 0 < x < 1) carry the lid velocity. Scored against Ghia, Ghia & Shin (1982) centreline
+profiles at Re = 100 (data shipped in ``jaxsph/data``).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import importlib.resources
+
+import numpy as np
+
+from jaxsph.boundaries import BoxExterior
+from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
+from jaxsph.scenes._spec import (
+    Scene,
+    checked_capacity,
+    lattice,
+    make_config,
+    steps_for,
+    support_radius,
+    time_step,
+)
+from jaxsph.state import Kind, Params
+
+
+def build(values: dict) -> Scene:
+    nx, re = values["nx"], values["re"]
+    dx = 1.0 / nx
+    layers = wall_layers(support_radius(values, dx), dx)
+    outer = lattice(nx + 2 * layers, nx + 2 * layers, dx, origin=(-layers * dx, -layers * dx))
+    inside = np.all((outer > 0) & (outer < 1), axis=1)
+    fluid, walls = outer[inside], outer[~inside]
+    # the lid spans 0 < x < 1; the corner blocks above it belong to the side walls (at rest)
+    on_lid = (walls[:, 1] > 1.0) & (walls[:, 0] > 0.0) & (walls[:, 0] < 1.0)
+    wall_velocity = np.where(on_lid[:, None], [[1.0, 0.0]], [[0.0, 0.0]])
+    position = np.concatenate([fluid, walls])
+    velocity = np.concatenate([np.zeros_like(fluid), wall_velocity])
+    kind = np.concatenate([np.full(len(fluid), Kind.FLUID), np.full(len(walls), Kind.WALL)])
+    config = make_config(
+        values,
+        capacity=checked_capacity(values, len(position)),
+        dx=dx,
+        lower=(-layers * dx, -layers * dx),
+        upper=(1.0 + layers * dx, 1.0 + layers * dx),
+        periodic=(False, False),
+        solids=(BoxExterior(lower=(0.0, 0.0), upper=(1.0, 1.0)),),
+    )
+    viscosity = 1.0 / re
+    dt_max, limits = time_step(values, h=config.h, u_ref=1.0, viscosity=viscosity)
+    n_steps, dt = steps_for(values["t_end"], dt_max)
+    state = initial_state(
+        config, position=position, velocity=velocity, kind=kind, mass=lattice_mass(config, 1.0)
+    )
+    params = Params.create(
+        viscosity=viscosity,
+        dt=dt,
+        alpha=values["alpha"],
+        shift_coefficient=values["shift_coefficient"],
+        gradient_blend=values["gradient_blend"],
+        dtype=config.dtype,
+    )
+    score = functools.partial(metrics, h=config.h, kernel=config.kernel)
+    return Scene("lid-driven-cavity", values, config, params, state, n_steps, limits, score)
+
+
+def ghia_profiles() -> dict[str, np.ndarray]:
+    """Ghia et al. (1982) Re = 100 centreline data: u(y) at x = 1/2 and v(x) at y = 1/2."""
+    out = {}
+    for name, coord, value in (("u", "y", "u_over_Ulid"), ("v", "x", "v_over_Ulid")):
+        text = importlib.resources.files("jaxsph").joinpath(f"data/ghia_re100_{name}.csv")
+        with text.open() as f:
+            rows = list(csv.DictReader(f))
+        pts = np.array([[float(r[coord]), float(r[value])] for r in rows])
+        out[name] = pts[np.argsort(pts[:, 0])]
+    return out
+
+
+def interpolate_velocity(x, u, weight, probes, *, h, kernel):
+    """Shepard-normalised SPH interpolation sum_j V_j u_j W / sum_j V_j W at probe points."""
+    r = np.linalg.norm(probes[:, None, :] - x[None, :, :], axis=-1)
+    w = np.asarray(kernel.w(r, h)) * weight[None, :]
+    return (w @ u) / w.sum(axis=1, keepdims=True)
+
+
+def metrics(initial, final, history: dict, *, h, kernel) -> dict:
+    """RMS deviation from Ghia et al. (1982) along both centrelines (interior points only)."""
+    fluid = np.asarray(final.kind) == Kind.FLUID
+    x = np.asarray(final.position, dtype=np.float64)[fluid]
+    u = np.asarray(final.velocity, dtype=np.float64)[fluid]
+    volume = (np.asarray(final.mass) / np.asarray(final.density))[fluid]
+    ref = ghia_profiles()
+    out = {}
+    for name, component in (("u", 0), ("v", 1)):
+        coord, value = ref[name][1:-1, 0], ref[name][1:-1, 1]  # drop the wall points
+        probes = np.stack([np.full_like(coord, 0.5), coord], 1)
+        if name == "v":
+            probes = probes[:, ::-1]
+        sim = interpolate_velocity(x, u, volume, probes, h=h, kernel=kernel)[:, component]
+        out[f"ghia_{name}_rms"] = float(np.sqrt(np.mean((sim - value) ** 2)))
+        out[f"ghia_{name}_max_abs"] = float(np.max(np.abs(sim - value)))
+    return out

@@ -1,0 +1,84 @@
+"""Taylor-Green vortex in the unit periodic box (U = 1, Re = U L / nu)."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from jaxsph import analytic
+from jaxsph.scenes._build import initial_state, lattice_mass
+from jaxsph.scenes._spec import (
+    Scene,
+    checked_capacity,
+    lattice,
+    make_config,
+    steps_for,
+    time_step,
+)
+from jaxsph.state import Kind, Params
+
+
+def build(values: dict) -> Scene:
+    nx, re = values["nx"], values["re"]
+    dx = 1.0 / nx
+    position = lattice(nx, nx, dx)
+    n = position.shape[0]
+    config = make_config(
+        values,
+        capacity=checked_capacity(values, n),
+        dx=dx,
+        lower=(0.0, 0.0),
+        upper=(1.0, 1.0),
+        periodic=(True, True),
+    )
+    viscosity = 1.0 / re
+    dt_max, limits = time_step(values, h=config.h, u_ref=1.0, viscosity=viscosity)
+    n_steps, dt = steps_for(values["t_end"], dt_max)
+    state = initial_state(
+        config,
+        position=position,
+        velocity=analytic.taylor_green_velocity(position, 0.0, re),
+        pressure=analytic.taylor_green_pressure(position, 0.0, re),
+        kind=np.full(n, Kind.FLUID),
+        mass=lattice_mass(config, 1.0),
+    )
+    params = Params.create(
+        viscosity=viscosity,
+        dt=dt,
+        alpha=values["alpha"],
+        shift_coefficient=values["shift_coefficient"],
+        gradient_blend=values["gradient_blend"],
+        dtype=config.dtype,
+    )
+    score = functools.partial(metrics, re=re)
+    return Scene("taylor-green", values, config, params, state, n_steps, limits, score)
+
+
+def metrics(initial, final, history: dict, *, re: float) -> dict:
+    """Errors against the analytic solution at the final time (fluid particles only).
+
+    ``u_max_rel_error`` compares max|u| with U e^{bt}; ``kinetic_energy_rel_error`` compares
+    the kinetic energy with its initial value times e^{2bt}.
+    """
+    fluid = np.asarray(final.kind) == Kind.FLUID
+    x = np.asarray(final.position)[fluid].astype(np.float64)
+    u = np.asarray(final.velocity)[fluid].astype(np.float64)
+    t = float(final.time)
+    exact = analytic.taylor_green_velocity(x, t, re)
+    speed = np.linalg.norm(u, axis=1)
+    u_max_exact = analytic.taylor_green_decay(t, re)
+    ke_exact = kinetic_energy(initial) * analytic.taylor_green_decay(t, re) ** 2
+    ke = kinetic_energy(final)
+    return {
+        "u_max_rel_error": abs(speed.max() - u_max_exact) / u_max_exact,
+        "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / np.sum(exact**2))),
+        "kinetic_energy_rel_error": abs(ke - ke_exact) / ke_exact,
+    }
+
+
+def kinetic_energy(state) -> float:
+    fluid = np.asarray(state.kind) == Kind.FLUID
+    m = np.asarray(state.mass, dtype=np.float64)[fluid]
+    u = np.asarray(state.velocity, dtype=np.float64)[fluid]
+    return float(0.5 * np.sum(m * np.sum(u**2, axis=1)))

@@ -1,0 +1,61 @@
+"""Particle shifting (Xu, Stansby & Laurence 2009) with a Taylor correction of the fields.
+
+Fluid particles are displaced away from close neighbours,
+
+    dr_i = C * U_max * dt * sum_j (rbar_i^2 / r_ij^2) n_ij,    n_ij = r_ij / |r_ij|,
+
+with ``rbar_i`` the mean distance to the neighbours of i, ``C`` the shifting coefficient
+(0.01-0.1 in Xu et al. 2009) and ``U_max`` the largest fluid speed. The magnitude is capped at
+``MAX_SHIFT_OVER_DX * dx`` as a guard against clumped particles. Velocity and pressure are
+carried to the shifted position to first order (Xu et al. 2009, Sec. 3.3),
+``phi_i' = phi_i + dr_i . <grad phi>_i``, with the corrected difference gradient.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from jaxsph.operators import Pairs, corrected_kernel_gradient, difference_gradient
+
+MAX_SHIFT_OVER_DX = 0.2
+
+
+def shifting_displacement(
+    pairs: Pairs,
+    fluid: Bool[Array, " n"],
+    speed_scale: Float[Array, ""],
+    dt: Float[Array, ""],
+    coefficient: Float[Array, ""],
+    dx: float,
+) -> Float[Array, "n 2"]:
+    """Xu et al. (2009) shifting vector dr_i for fluid particles (zero for others)."""
+    n_nbrs = jnp.maximum(jnp.sum(pairs.mask, axis=1), 1)
+    rbar = jnp.sum(pairs.dist, axis=1) / n_nbrs
+    safe_dist = jnp.where(pairs.mask, pairs.dist, 1.0)
+    weight = jnp.where(pairs.mask, rbar[:, None] ** 2 / safe_dist**3, 0.0)  # (rbar/r)^2 / r
+    direction_sum = jnp.sum(weight[..., None] * pairs.r_ij, axis=1)
+    shift = coefficient * speed_scale * dt * direction_sum
+    cap = MAX_SHIFT_OVER_DX * dx
+    norm2 = jnp.sum(shift**2, axis=-1)
+    big = norm2 > cap**2
+    safe_norm = jnp.sqrt(jnp.where(big, norm2, 1.0))
+    shift = jnp.where(big[:, None], shift * (cap / safe_norm)[:, None], shift)
+    return jnp.where(fluid[:, None], shift, 0.0)
+
+
+def taylor_correct(
+    pairs: Pairs,
+    correction: Float[Array, "n 2 2"],
+    volume: Float[Array, " n"],
+    shift: Float[Array, "n 2"],
+    velocity: Float[Array, "n 2"],
+    pressure: Float[Array, " n"],
+) -> tuple[Float[Array, "n 2"], Float[Array, " n"]]:
+    """First-order Taylor transfer of velocity and pressure to the shifted positions."""
+    kernel_gradient = corrected_kernel_gradient(pairs, correction)
+    jac_u = difference_gradient(pairs, velocity, volume, kernel_gradient)  # [n, 2, 2]
+    grad_p = difference_gradient(pairs, pressure, volume, kernel_gradient)  # [n, 2]
+    velocity = velocity + jnp.einsum("nca,na->nc", jac_u, shift)
+    pressure = pressure + jnp.sum(grad_p * shift, axis=-1)
+    return velocity, pressure

@@ -1,0 +1,238 @@
+"""The driver: run a scene in jitted chunks, report progress, check health, write output.
+
+``simulate(scene)`` splits the run into chunks of equal length, each one call of a compiled
+``lax.scan`` (no host callbacks inside). Between chunks Python updates the progress bar, checks
+the status bits, appends to the time history and writes snapshots. The compiled chunk is
+cached per (static configuration, chunk length, array types), so a second run with the same
+static configuration compiles nothing.
+
+A run that goes unhealthy stops at the end of the chunk in which it failed (the step itself
+freezes the state at the failing step), writes what it has (summary with the diagnostic, the
+history up to the failure, a snapshot of the failing state) and raises ``SimulationError``
+with what happened, when and where (``throw=False`` returns the result instead).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import boundaries, io
+from jaxsph.integrate import rollout
+from jaxsph.progress import ProgressBar
+from jaxsph.scenes import Scene
+from jaxsph.state import Config, Kind, State, Status, describe_status
+
+DEFAULT_CHUNKS = 20
+SNAPSHOT_FIELDS = ("position", "velocity", "pressure", "density", "kind")
+
+
+class SimulationError(RuntimeError):
+    """A run stopped unhealthy; ``result`` holds what was computed up to the failure."""
+
+    def __init__(self, message: str, result: RunResult):
+        super().__init__(message)
+        self.result = result
+
+
+@dataclasses.dataclass
+class RunResult:
+    """Outcome of ``simulate``: final state, per-step history, and the summary dict."""
+
+    scene: Scene
+    final: State
+    history: dict[str, np.ndarray]
+    summary: dict
+
+
+_COMPILED: dict = {}
+compile_count = 0  # number of chunk compilations in this process (tests check reuse)
+
+
+def _compiled_chunk(scene: Scene, length: int, state: State):
+    """AOT-compiled chunk ``(state, params, stop_at) -> (state, diags, taken)``, cached."""
+    global compile_count
+    leaves = jax.tree_util.tree_leaves((state, scene.params))
+    key = (scene.config, length, tuple((x.shape, x.dtype) for x in leaves))
+    if key not in _COMPILED:
+        fn = jax.jit(lambda s, p, stop: rollout(scene.config, s, p, length, stop_at=stop))
+        stop = jnp.asarray(0, dtype=jnp.int32)
+        _COMPILED[key] = fn.lower(state, scene.params, stop).compile()
+        compile_count += 1
+    return _COMPILED[key]
+
+
+def chunk_plan(n_steps: int, snapshots: int) -> tuple[int, int, int]:
+    """(number of chunks, chunk length, snapshot every k chunks)."""
+    n_chunks = (
+        DEFAULT_CHUNKS if snapshots == 0 else snapshots * math.ceil(DEFAULT_CHUNKS / snapshots)
+    )
+    n_chunks = max(1, min(n_chunks, n_steps))
+    length = math.ceil(n_steps / n_chunks)
+    n_chunks = math.ceil(n_steps / length)
+    every = max(1, n_chunks // snapshots) if snapshots else 0
+    return n_chunks, length, every
+
+
+def simulate(
+    scene: Scene,
+    *,
+    out_dir: str | pathlib.Path | None = None,
+    progress: bool = False,
+    throw: bool = True,
+) -> RunResult:
+    """Run ``scene`` to its end time.
+
+    Args:
+        scene: a built scene (``jaxsph.scenes.build``).
+        out_dir: where to write summary.json, history.h5 and snapshots (None: write nothing).
+        progress: show a progress bar with ETA on stderr.
+        throw: raise ``SimulationError`` when the run stops unhealthy.
+
+    Returns:
+        ``RunResult`` with the final state, the history and the summary.
+    """
+    out = None if out_dir is None else pathlib.Path(out_dir)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    n_chunks, length, every = chunk_plan(scene.n_steps, scene.values.get("snapshots", 0))
+    t0 = time.perf_counter()
+    state = scene.state
+    compiled = _compiled_chunk(scene, length, state)
+    compile_s = time.perf_counter() - t0
+
+    snapshots: list[tuple[pathlib.Path, float, int]] = []
+    if out is not None and every:
+        snapshots.append(_snapshot(out, 0, state))
+    records: list[dict[str, np.ndarray]] = []
+    bar = ProgressBar(scene.n_steps, label=scene.name, enabled=progress)
+    stop = jnp.asarray(scene.n_steps, dtype=jnp.int32)
+    run_start = time.perf_counter()
+    for chunk in range(n_chunks):
+        state, diags, taken = compiled(state, scene.params, stop)
+        taken = np.asarray(taken)
+        records.append({k: np.asarray(v)[taken] for k, v in _diag_dict(diags).items()})
+        status = int(state.status)
+        bar.update(
+            int(state.step),
+            t=float(state.time),
+            cg=float(records[-1]["cg_residual"].max(initial=0)),
+        )
+        last = chunk == n_chunks - 1
+        if out is not None and every and (status or last or (chunk + 1) % every == 0):
+            snapshots.append(_snapshot(out, len(snapshots), state))
+            _write_series(out, snapshots, records, scene.config.precision)
+        if status:
+            break
+    bar.close()
+    run_s = time.perf_counter() - run_start
+    history = {k: np.concatenate([r[k] for r in records]) for k in records[0]}
+
+    status = int(state.status)
+    message = "ok" if status == 0 else failure_message(scene.config, state, history)
+    metrics = scene.metrics(scene.state, state, history) if status == 0 else {}
+    summary = {
+        "scene": scene.name,
+        "params": scene.values,
+        "particles": int(np.sum(np.asarray(scene.state.kind) != Kind.INACTIVE)),
+        "fluid_particles": int(np.sum(np.asarray(scene.state.kind) == Kind.FLUID)),
+        "capacity": scene.config.capacity,
+        "steps": int(state.step),
+        "dt": float(scene.params.dt),
+        "dt_limits": scene.dt_limits,
+        "t_end": float(state.time),
+        "wall_time_s": run_s + compile_s,
+        "compile_time_s": compile_s,
+        "run_time_s": run_s,
+        "status": message,
+        "cg_residual_max": float(history["cg_residual"].max(initial=0)),
+        "density_error_max": float(history["density_error"].max(initial=0)),
+        "device": str(jax.devices()[0]),
+        "jax_version": jax.__version__,
+        "metrics": {k: _plain(v) for k, v in metrics.items()},
+    }
+    if out is not None:
+        if not every:
+            _write_series(out, [], records, scene.config.precision)
+        io.write_json_atomic(out / "summary.json", summary)
+    result = RunResult(scene=scene, final=state, history=history, summary=summary)
+    if status and throw:
+        raise SimulationError(message, result)
+    return result
+
+
+def failure_message(config: Config, state: State, history: dict[str, np.ndarray]) -> str:
+    """What went wrong, at which step and time, and where (particle index and position)."""
+    bad = np.nonzero(history["status"] != 0)[0]
+    first = int(bad[0]) if bad.size else len(history["status"]) - 1
+    step = first + 1
+    t = float(history["time"][first])
+    status = int(state.status)
+    parts = [f"run stopped at step {step} (t = {t:.6g}): " + "; ".join(describe_status(status))]
+    where = _offending_particle(config, state, status)
+    if where:
+        parts.append(where)
+    return ". ".join(parts)
+
+
+def _offending_particle(config: Config, state: State, status: int) -> str:
+    fluid = np.asarray(state.kind) == Kind.FLUID
+    x = np.asarray(state.position)
+    u = np.asarray(state.velocity)
+    bad = np.zeros_like(fluid)
+    if status & Status.NONFINITE:
+        bad = fluid & ~(np.isfinite(x).all(1) & np.isfinite(u).all(1))
+    elif status & Status.OUT_OF_DOMAIN:
+        lo, hi = np.asarray(config.lower), np.asarray(config.upper)
+        bounded = ~np.asarray(config.periodic)
+        bad = fluid & np.any(bounded & ((x < lo) | (x > hi)), axis=1)
+        if config.has_walls:
+            depth = np.asarray(boundaries.solid_sdf(config.solids, jnp.asarray(x)))
+            bad = bad | (fluid & (depth > 0.5 * config.dx))
+    if not bad.any():
+        return ""
+    i = int(np.argmax(bad))
+    return (
+        f"offending particle: index {i} (1 of {int(bad.sum())}) at position "
+        f"{np.round(x[i], 6).tolist()} with velocity {np.round(u[i], 6).tolist()}"
+    )
+
+
+def _diag_dict(diags) -> dict[str, np.ndarray]:
+    return {f.name: getattr(diags, f.name) for f in dataclasses.fields(diags)}
+
+
+def _snapshot(out: pathlib.Path, index: int, state: State):
+    fields = {name: np.asarray(getattr(state, name)) for name in SNAPSHOT_FIELDS}
+    active = fields["kind"] != Kind.INACTIVE
+    fields = {k: v[active] for k, v in fields.items()}
+    path = io.write_snapshot(
+        out / "snapshots", index, step=int(state.step), time=float(state.time), fields=fields
+    )
+    return path, float(state.time), int(active.sum())
+
+
+def _write_series(out: pathlib.Path, snapshots, records, precision: str) -> None:
+    history = {k: np.concatenate([r[k] for r in records]) for k in records[0]}
+    io.write_history(out / "history.h5", history)
+    if snapshots:
+        paths, times, counts = zip(*snapshots, strict=True)
+        io.write_xdmf(
+            out / "snapshots.xmf",
+            list(paths),
+            list(times),
+            n_points=list(counts),
+            fields={"velocity": (2,), "pressure": (), "density": (), "kind": ()},
+            precision=8 if precision == "float64" else 4,
+        )
+
+
+def _plain(value):
+    value = np.asarray(value)
+    return value.item() if value.ndim == 0 else value.tolist()

@@ -1,0 +1,271 @@
+"""State, parameters and static configuration: three different things.
+
+* ``State`` evolves every step: fixed-capacity particle arrays plus a ``kind`` tag per slot
+  (fluid, wall, buffer, inactive) and a ``status`` bit-mask that the step ORs health bits into.
+* ``Params`` holds the differentiable scalars (viscosity, density, time step, alpha, shifting
+  coefficient, gradient-model blend, body force). Sweeps ``vmap`` over Params; ``grad`` takes
+  derivatives with respect to them.
+* ``Config`` is frozen and hashable: everything that sets array shapes or branches (capacity,
+  kernel, scheme choices, boundary geometry, solver budget). It is passed static to ``jit``;
+  changing it recompiles.
+
+Units are non-dimensional throughout: lengths in the scene's reference length, velocities in
+its reference speed, density in units of the rest density (``rho0 = 1`` by default).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float, Int
+
+from jaxsph.boundaries import AbstractSolid
+from jaxsph.kernels import AbstractKernel, WendlandC2
+
+DIM = 2
+
+
+class Kind(enum.IntEnum):
+    """Particle kind tag stored per slot in ``State.kind``."""
+
+    FLUID = 0
+    WALL = 1
+    INFLOW = 2
+    OUTFLOW = 3
+    INACTIVE = 4
+
+
+class Status(enum.IntFlag):
+    """Health bits OR-ed into ``State.status`` inside the jitted step."""
+
+    NONFINITE = 1
+    NEIGHBOR_OVERFLOW = 2
+    CELL_OVERFLOW = 4
+    CG_NOT_CONVERGED = 8
+    OUT_OF_DOMAIN = 16
+    CAPACITY_OVERFLOW = 32
+
+
+STATUS_ADVICE = {
+    Status.NONFINITE: "non-finite position or velocity (NaN/Inf); the run went unstable: "
+    "reduce the time step factor (cfl) or enable particle shifting",
+    Status.NEIGHBOR_OVERFLOW: "a particle had more neighbours than max_neighbors; "
+    "raise max_neighbors",
+    Status.CELL_OVERFLOW: "a cell held more particles than cell_capacity; raise cell_capacity",
+    Status.CG_NOT_CONVERGED: "the pressure Poisson solve did not reach its tolerance; "
+    "raise cg_maxiter or cg_tol",
+    Status.OUT_OF_DOMAIN: "a fluid particle left the domain (it crossed a wall)",
+    Status.CAPACITY_OVERFLOW: "no free slot for a new particle; raise capacity",
+}
+
+
+def describe_status(status: int) -> list[str]:
+    """Human-readable messages for each bit set in ``status``."""
+    return [msg for bit, msg in STATUS_ADVICE.items() if status & bit]
+
+
+GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
+WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
+PRECISIONS = ("float32", "float64")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Static model configuration (hashable; part of the jit cache key).
+
+    Attributes:
+        capacity: number of particle slots (fixed for the whole run).
+        dx: initial particle spacing.
+        lower, upper: corners of the box that holds every particle (walls included).
+        periodic: per axis, whether the box is periodic along it.
+        h_over_dx: smoothing length h in units of dx.
+        kernel: smoothing kernel (its support is ``kernel.support * h``).
+        max_neighbors: neighbour slots per particle (K of the [N, K] neighbour array).
+        cell_capacity: particle slots per cell of the cell list.
+        gradient_model: pressure-gradient model: "sum" (seed Eq. 2), "difference" (Eq. 3),
+            "corrected" (Eqs. 3+4, Oger et al. 2007) or "blend" ((1-b) sum + b corrected,
+            with b = ``Params.gradient_blend``).
+        laplacian_renormalised: scale the Morris Laplacian pair coefficient by the symmetric
+            mean of per-particle factors that make it exact for quadratics on the current
+            particle arrangement (keeps the PPE operator symmetric).
+        solids: geometry of the solid walls (signed distance functions); empty when none.
+        wall_velocity_model: "proper" (zero velocity on the wall surface, Morris et al. 1997
+            extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
+        shifting: apply Xu et al. (2009) particle shifting with a Taylor correction.
+        body_force: include ``Params.body_force`` in the predictor.
+        cg_tol: relative residual tolerance of the PPE solve.
+        cg_maxiter: iteration budget of the PPE solve.
+        precision: "float32" or "float64" for every floating-point array.
+    """
+
+    capacity: int
+    dx: float
+    lower: tuple[float, float]
+    upper: tuple[float, float]
+    periodic: tuple[bool, bool]
+    h_over_dx: float = 1.3
+    kernel: AbstractKernel = WendlandC2()
+    max_neighbors: int = 32
+    cell_capacity: int = 16
+    gradient_model: str = "corrected"
+    laplacian_renormalised: bool = True
+    solids: tuple[AbstractSolid, ...] = ()
+    wall_velocity_model: str = "proper"
+    shifting: bool = False
+    body_force: bool = False
+    cg_tol: float = 1e-6
+    cg_maxiter: int = 1000
+    precision: str = "float64"
+
+    def __post_init__(self):
+        _check(self.capacity >= 1, "capacity", "an integer >= 1", self.capacity)
+        _check(self.dx > 0, "dx", "> 0", self.dx)
+        _check(1.0 <= self.h_over_dx <= 3.0, "h_over_dx", "[1, 3]", self.h_over_dx)
+        _check(4 <= self.max_neighbors <= 512, "max_neighbors", "[4, 512]", self.max_neighbors)
+        _check(2 <= self.cell_capacity <= 512, "cell_capacity", "[2, 512]", self.cell_capacity)
+        _check(
+            self.gradient_model in GRADIENT_MODELS,
+            "gradient_model",
+            f"one of {GRADIENT_MODELS}",
+            self.gradient_model,
+        )
+        _check(
+            self.wall_velocity_model in WALL_VELOCITY_MODELS,
+            "no_slip",
+            f"one of {WALL_VELOCITY_MODELS}",
+            self.wall_velocity_model,
+        )
+        _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
+        _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
+        _check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
+        for axis in range(DIM):
+            length = self.upper[axis] - self.lower[axis]
+            _check(length > 0, "upper - lower", "> 0 on every axis", length)
+            if self.periodic[axis]:
+                _check(
+                    length >= 3 * self.cutoff,
+                    "domain length along a periodic axis",
+                    f">= 3 kernel supports ({3 * self.cutoff:.4g})",
+                    length,
+                )
+
+    @property
+    def h(self) -> float:
+        """Smoothing length."""
+        return self.h_over_dx * self.dx
+
+    @property
+    def cutoff(self) -> float:
+        """Kernel support radius (neighbour search radius)."""
+        return self.kernel.support * self.h
+
+    @property
+    def dtype(self):
+        return jnp.float64 if self.precision == "float64" else jnp.float32
+
+    @property
+    def box_length(self) -> tuple[float, float]:
+        return tuple(u - lo for u, lo in zip(self.upper, self.lower, strict=True))
+
+    @property
+    def cells_per_axis(self) -> tuple[int, int]:
+        """Cell-list grid: as many cells as fit with side >= cutoff (at least 1)."""
+        return tuple(max(1, math.floor(length / self.cutoff)) for length in self.box_length)
+
+    @property
+    def has_walls(self) -> bool:
+        return len(self.solids) > 0
+
+
+def _check(ok: bool, name: str, allowed: str, value) -> None:
+    if not ok:
+        raise ValueError(f"{name} must be {allowed}; got {value!r}")
+
+
+class Params(eqx.Module):
+    """Differentiable parameters (all array leaves; vmap and grad act on these).
+
+    Attributes:
+        viscosity: kinematic viscosity nu.
+        density: rest density rho0.
+        dt: time step.
+        alpha: density-relaxation coefficient of the stabilised PPE (seed Eq. 1).
+        shift_coefficient: C of Xu et al. (2009) shifting, dr = C * U_max * dt * R.
+        gradient_blend: b in [0, 1] for gradient_model "blend" (0 = sum, 1 = corrected).
+        body_force: acceleration f applied to fluid particles, shape [2].
+    """
+
+    viscosity: Float[Array, ""]
+    density: Float[Array, ""]
+    dt: Float[Array, ""]
+    alpha: Float[Array, ""]
+    shift_coefficient: Float[Array, ""]
+    gradient_blend: Float[Array, ""]
+    body_force: Float[Array, " 2"]
+
+    @staticmethod
+    def create(
+        *,
+        viscosity: float,
+        dt: float,
+        density: float = 1.0,
+        alpha: float = 0.0,
+        shift_coefficient: float = 0.0,
+        gradient_blend: float = 1.0,
+        body_force: tuple[float, float] = (0.0, 0.0),
+        dtype=jnp.float64,
+    ) -> Params:
+        def scalar(x):
+            return jnp.asarray(x, dtype=dtype)
+
+        return Params(
+            viscosity=scalar(viscosity),
+            density=scalar(density),
+            dt=scalar(dt),
+            alpha=scalar(alpha),
+            shift_coefficient=scalar(shift_coefficient),
+            gradient_blend=scalar(gradient_blend),
+            body_force=jnp.asarray(body_force, dtype=dtype),
+        )
+
+
+class State(eqx.Module):
+    """Fixed-capacity particle state. Wall particles carry the wall velocity in ``velocity``.
+
+    Attributes:
+        position: [N, 2] positions.
+        velocity: [N, 2] velocities (for walls: the prescribed wall velocity).
+        pressure: [N] pressure from the last PPE solve.
+        density: [N] summation density from the last step.
+        mass: [N] particle mass.
+        kind: [N] ``Kind`` tag.
+        time: simulated time.
+        step: number of steps taken.
+        status: ``Status`` bit-mask (0 = healthy).
+    """
+
+    position: Float[Array, "n 2"]
+    velocity: Float[Array, "n 2"]
+    pressure: Float[Array, " n"]
+    density: Float[Array, " n"]
+    mass: Float[Array, " n"]
+    kind: Int[Array, " n"]
+    time: Float[Array, ""]
+    step: Int[Array, ""]
+    status: Int[Array, ""]
+
+    @property
+    def is_fluid(self):
+        return self.kind == Kind.FLUID
+
+    @property
+    def is_wall(self):
+        return self.kind == Kind.WALL
+
+    @property
+    def active(self):
+        return self.kind != Kind.INACTIVE
