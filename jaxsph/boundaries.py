@@ -16,6 +16,10 @@ The *pseudo* no-slip model uses beta = 1 (the wall particles simply carry the wa
 which places the zero-velocity point at the wall particles, half a spacing behind the surface);
 *free slip* drops the wall particles from the viscous sum.
 
+The pressure Poisson equation couples fluid particles only (no flux through the wall: a
+discrete homogeneous Neumann condition); wall particles then receive the pressure extrapolated
+from the fluid (Adami, Hu & Adams 2012, Eq. 27) for the pressure gradient of nearby fluid.
+
 Solids are frozen dataclasses (hashable, static configuration). Compose several by listing
 them in ``Config.solids``; the SDF of the union is the maximum of the members' SDFs.
 """
@@ -116,3 +120,28 @@ def no_slip_factor(
         return jnp.zeros_like(wall_depth)
     d_i = jnp.maximum(fluid_distance, 0.5 * dx)[:, None]
     return 1.0 + jnp.maximum(wall_depth, 0.0) / d_i
+
+
+def extrapolate_wall_pressure(
+    pairs,
+    pressure: Float[Array, " n"],
+    density: Float[Array, " n"],
+    is_fluid,
+    is_wall,
+    body_force: Float[Array, " 2"] | None,
+) -> Float[Array, " n"]:
+    """Wall pressure from the fluid around it (Adami et al. 2012, Eq. 27, walls at rest):
+
+    p_w = (sum_f p_f W_wf + f . sum_f rho_f r_wf W_wf) / sum_f W_wf,   r_wf = x_w - x_f.
+
+    Fluid pressures are returned unchanged; walls without fluid neighbours get 0.
+    """
+    w = pairs.w * pairs.gather(is_fluid)
+    total = jnp.sum(w * pairs.gather(pressure), axis=1)
+    if body_force is not None:
+        weighted_r = jnp.sum((w * pairs.gather(density))[..., None] * pairs.r_ij, axis=1)
+        total = total + weighted_r @ body_force
+    norm = jnp.sum(w, axis=1)
+    safe = jnp.where(norm > 0, norm, 1.0)
+    wall_p = jnp.where(norm > 0, total / safe, 0.0)
+    return jnp.where(is_wall, wall_p, pressure)

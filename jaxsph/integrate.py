@@ -85,9 +85,11 @@ def make_step(config: Config):
     def step(state: State, params: Params) -> tuple[State, StepDiagnostics]:
         fluid, active = state.is_fluid, state.active
         dt = params.dt
-        # 0. advect to the intermediate positions x* = x^n + dt u^n (Cummins & Rudman 1999)
-        x_star = jnp.where(fluid[:, None], state.position + dt * state.velocity, state.position)
-        state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_star))
+        # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
+        x_half = jnp.where(
+            fluid[:, None], state.position + 0.5 * dt * state.velocity, state.position
+        )
+        state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_half))
         nbrs = find_neighbors(config, state.position, active)
         pairs = operators.pair_geometry(config, state.position, nbrs)
 
@@ -117,31 +119,43 @@ def make_step(config: Config):
         # 1. predictor
         accel = viscous_acceleration(config, state, pairs, lap_coeff, params)
         if config.body_force:
-            accel = accel + params.body_force
+            accel = accel + params.body_force[None, :]
         u_star = jnp.where(fluid[:, None], state.velocity + dt * accel, state.velocity)
 
         # 2. pressure Poisson equation (seed Eq. 1)
         div = operators.divergence(pairs, u_star, volume, grad_kernel)
-        source = params.density / dt * div + params.alpha * (params.density - rho) / dt**2
-        unknown = fluid | state.is_wall
+        # u^{n+1} must be divergence-free at x^{n+1}, half a drift beyond x^{n+1/2}: moving
+        # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u)
+        jac = operators.difference_gradient(pairs, state.velocity, volume, grad_kernel)
+        strain = jnp.einsum("nab,nba->n", jac, jac)
+        source = (
+            params.density / dt * div
+            - 0.5 * params.density * strain
+            + params.alpha * (params.density - rho) / dt**2
+        )
         p, residual = pressure.solve_pressure(
             pairs,
             lap_coeff,
             volume,
             source,
-            unknown=unknown,
+            unknown=fluid,
             source_rows=fluid,
             x0=state.pressure,
             tol=config.cg_tol,
             maxiter=config.cg_maxiter,
         )
+        if config.has_walls:
+            force = params.body_force if config.body_force else None
+            p = boundaries.extrapolate_wall_pressure(
+                pairs, p, rho_model, fluid, state.is_wall, force
+            )
 
-        # 3. corrector; 4. x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2 = x* + dt (u^{n+1} - u^n) / 2
+        # 3. corrector; 4. drift x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}
         a_p = operators.pressure_acceleration(
             config, pairs, p, rho_model, state.mass, correction, params.gradient_blend
         )
         u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
-        x_new = state.position + 0.5 * dt * (u_new - state.velocity)
+        x_new = state.position + 0.5 * dt * u_new
         x_new = wrap_periodic(config, jnp.where(fluid[:, None], x_new, state.position))
 
         status = state.status | nbrs.status | health_bits(config, state, x_new, u_new, residual)

@@ -11,9 +11,9 @@ Sign convention and symmetry: row i is multiplied by ``-V_i``, giving
     (A p)_i = sum_j a_ij (p_i - p_j),   a_ij = -V_i c_ij = -V_i V_j F_ij kappa_ij >= 0,
 
 a weighted graph Laplacian whose entries are exactly symmetric, hence symmetric positive
-semi-definite. Rows of inactive slots are the identity with zero right-hand side. Wall
-particles are unknowns with a zero source (their pressure is the harmonic extension of the
-fluid pressure: a discrete homogeneous Neumann condition). In periodic and closed boxes the
+semi-definite. Rows that are not unknowns (inactive slots, and wall particles, which the step
+leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are the
+identity with zero right-hand side. In periodic and closed boxes the
 constant null space is removed by adding ``eps * 1 1^T / n`` over the unknowns and projecting
 the source to zero mean: the regularised operator is SPD and its solution is the zero-mean
 solution of the singular one.

@@ -136,7 +136,7 @@ def numerics_parameters(
             "alpha", 0.0, "density-relaxation coefficient of the PPE (seed Eq. 1)", float, 0.0, 1.0
         ),
         Parameter("shifting", shifting, "Xu et al. 2009 particle shifting", bool),
-        Parameter("shift_coefficient", 0.04, "shifting coefficient C", float, 0.0, 1.0),
+        Parameter("shift_coefficient", 0.2, "shifting coefficient C", float, 0.0, 1.0),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
         Parameter(
             "cg_tol",

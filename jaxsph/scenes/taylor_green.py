@@ -58,8 +58,12 @@ def build(values: dict) -> Scene:
 def metrics(initial, final, history: dict, *, re: float) -> dict:
     """Errors against the analytic solution at the final time (fluid particles only).
 
-    ``u_max_rel_error`` compares max|u| with U e^{bt}; ``kinetic_energy_rel_error`` compares
-    the kinetic energy with its initial value times e^{2bt}.
+    ``u_max_rel_error`` compares max|u| with its initial value times the analytic decay
+    e^{bt} (the initial value, not U: on a lattice of nx points the largest sampled speed is
+    U cos(pi / nx), a sampling offset of 2 % at nx = 16 that is not a simulation error);
+    ``kinetic_energy_rel_error`` likewise compares the kinetic energy with its initial value
+    times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 / |u_exact(x)|_2 at the
+    particle positions.
     """
     fluid = np.asarray(final.kind) == Kind.FLUID
     x = np.asarray(final.position)[fluid].astype(np.float64)
@@ -67,7 +71,7 @@ def metrics(initial, final, history: dict, *, re: float) -> dict:
     t = float(final.time)
     exact = analytic.taylor_green_velocity(x, t, re)
     speed = np.linalg.norm(u, axis=1)
-    u_max_exact = analytic.taylor_green_decay(t, re)
+    u_max_exact = initial_max_speed(initial) * analytic.taylor_green_decay(t, re)
     ke_exact = kinetic_energy(initial) * analytic.taylor_green_decay(t, re) ** 2
     ke = kinetic_energy(final)
     return {
@@ -82,3 +86,8 @@ def kinetic_energy(state) -> float:
     m = np.asarray(state.mass, dtype=np.float64)[fluid]
     u = np.asarray(state.velocity, dtype=np.float64)[fluid]
     return float(0.5 * np.sum(m * np.sum(u**2, axis=1)))
+
+
+def initial_max_speed(state) -> float:
+    fluid = np.asarray(state.kind) == Kind.FLUID
+    return float(np.max(np.linalg.norm(np.asarray(state.velocity, np.float64)[fluid], axis=1)))

@@ -1,0 +1,218 @@
+"""Command-line contract: bad input is one line on stderr with exit code 2 before anything is
+compiled; ``jaxsph scenes`` lists every parameter; a small run writes its outputs; an unhealthy
+run exits 3 and still leaves a summary."""
+
+import contextlib
+import io as stdio
+import json
+import time
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import jaxsph.simulate
+from jaxsph import io, scenes
+from jaxsph.cli import EXIT_BAD_INPUT, EXIT_UNHEALTHY, main
+
+TGV = "taylor-green"
+SMALL = ["--set", "nx=16", "--set", "t_end=0.02"]
+N_SMALL = 16 * 16
+# explicit-dt hard limit of the small TGV: min(h / U, 0.125 h^2 / nu), h = 1.3 / 16, nu = 1/100
+H_SMALL = 1.3 / 16
+DT_LIMIT = min(H_SMALL / 1.0, 0.125 * H_SMALL**2 * 100.0)
+
+
+def _allowed(name, scene=TGV):
+    return {p.name: p for p in scenes.SCENES[scene].parameters}[name].allowed
+
+
+class Reached(Exception):
+    """Raised by the stand-in ``simulate``: validation passed and the run would start."""
+
+
+@pytest.fixture
+def no_simulate(monkeypatch):
+    calls = []
+
+    def fake(scene, **kwargs):
+        calls.append(scene)
+        raise Reached
+
+    monkeypatch.setattr(jaxsph.simulate, "simulate", fake)
+    return calls
+
+
+BAD_INPUT = {
+    "unknown-scene": (["run", "no-such-scene"], ["no-such-scene", *scenes.SCENES]),
+    "unknown-parameter": (["run", TGV, "--set", "bogus_param=1"], ["bogus_param", "nx", "re"]),
+    "negative-re": (["run", TGV, "--set", "re=-1"], ["'re'", _allowed("re"), "-1"]),
+    "zero-re": (["run", TGV, "--set", "re=0"], ["'re'", _allowed("re")]),
+    "nx-below-minimum": (["run", TGV, "--set", "nx=4"], ["'nx'", _allowed("nx"), "[8,"]),
+    "nx-not-an-integer": (["run", TGV, "--set", "nx=abc"], ["'nx'", _allowed("nx"), "abc"]),
+    "set-without-equals": (["run", TGV, "--set", "nx"], ["nx", "key=value"]),
+    "capacity-too-small": (
+        ["run", TGV, *SMALL, "--set", "capacity=100"],
+        ["'capacity'", f">= {N_SMALL}", "100"],
+    ),
+    "dt-above-limit": (
+        ["run", TGV, *SMALL, "--set", "dt=0.1"],
+        ["'dt'", f"{DT_LIMIT:.6g}", "stability limit", "0.1"],
+    ),
+    "bogus-gradient-model": (
+        ["run", TGV, "--set", "gradient_model=bogus"],
+        ["gradient_model", _allowed("gradient_model"), "bogus"],
+    ),
+    "float16": (
+        ["run", TGV, "--set", "precision=float16"],
+        ["precision", _allowed("precision"), "float16"],
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUT), ids=list(BAD_INPUT))
+def test_bad_input_is_one_line_exit_2_before_compiling(case, no_simulate, capsys, tmp_path):
+    argv, expected = BAD_INPUT[case]
+    out_dir = tmp_path / "out"
+    t0 = time.perf_counter()
+    rc = main([*argv, "--out", str(out_dir)])
+    elapsed = time.perf_counter() - t0
+    captured = capsys.readouterr()
+    assert rc == EXIT_BAD_INPUT
+    assert no_simulate == []  # failed in validation, simulate was never reached
+    assert elapsed < 5.0
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert "Traceback" not in captured.err
+    message = lines[0]
+    assert message.startswith("jaxsph: error: ")
+    for text in expected:
+        assert text in message, f"{text!r} not in {message!r}"
+    assert not out_dir.exists()
+
+
+def test_allowed_ranges_in_messages_match_the_declarations():
+    # the ranges the messages quote are the declared ones (guards against stale literals above)
+    assert _allowed("nx") == "an integer in [8, 2000]"
+    assert _allowed("re") == "a number in (0, 100000]"
+    assert DT_LIMIT == pytest.approx(0.08125)
+
+
+def test_dt_at_the_limit_is_accepted(no_simulate, capsys, tmp_path):
+    with pytest.raises(Reached):
+        main(["run", TGV, *SMALL, "--set", f"dt={DT_LIMIT!r}", "--out", str(tmp_path)])
+    (scene,) = no_simulate
+    assert float(scene.params.dt) <= DT_LIMIT
+    assert scene.n_steps * float(scene.params.dt) == pytest.approx(0.02)
+    assert scene.config.capacity == N_SMALL
+    assert capsys.readouterr().err == ""
+
+
+def test_scenes_lists_every_scene_and_parameter(capsys):
+    assert main(["scenes"]) == 0
+    out = capsys.readouterr().out
+    listed: dict[str, list[str]] = {}
+    current = None
+    for line in out.splitlines():
+        if not line.strip():
+            continue
+        if not line.startswith(" "):
+            current = line.split(":", 1)[0]
+            listed[current] = []
+        else:
+            listed[current].append(line.split()[0])
+    assert list(listed) == list(scenes.SCENES)
+    for name, spec in scenes.SCENES.items():
+        assert listed[name] == [p.name for p in spec.parameters]
+        for p in spec.parameters:
+            assert p.allowed in out
+
+
+def _run(argv):
+    out, err = stdio.StringIO(), stdio.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out_dir = tmp_path_factory.mktemp("tgv")
+    rc, out, err = _run(["run", TGV, *SMALL, "--out", str(out_dir), "--quiet"])
+    return rc, out, err, out_dir
+
+
+def test_small_run_exits_0_and_reports(small_run):
+    rc, out, err, out_dir = small_run
+    assert rc == 0, err
+    assert err == ""  # --quiet: no progress bar
+    report = json.loads(out)
+    assert report["out"] == str(out_dir)
+    assert report["status"] == "ok"
+    assert set(report["metrics"]) >= {"u_max_rel_error", "velocity_l2_rel_error"}
+
+
+def test_small_run_summary(small_run):
+    _, _, _, out_dir = small_run
+    summary = json.loads((out_dir / "summary.json").read_text())
+    for key in ("scene", "params", "particles", "steps", "dt", "t_end", "wall_time_s", "metrics"):
+        assert key in summary
+    assert summary["status"] == "ok"
+    assert summary["scene"] == TGV
+    assert summary["params"]["nx"] == 16 and summary["params"]["t_end"] == 0.02
+    assert summary["particles"] == N_SMALL
+    assert summary["steps"] >= 1
+    assert summary["steps"] * summary["dt"] == pytest.approx(0.02, rel=1e-12)
+    assert summary["t_end"] == pytest.approx(0.02, rel=1e-12)
+    assert summary["wall_time_s"] > 0
+    metrics = summary["metrics"]
+    # one step of a coarse vortex: still near the analytic decay (sanity bounds only; the
+    # accuracy of the scheme is tested elsewhere, here a blow-up or a sign error would fail)
+    for name in ("u_max_rel_error", "velocity_l2_rel_error", "kinetic_energy_rel_error"):
+        assert np.isfinite(metrics[name]) and metrics[name] >= 0
+    assert metrics["u_max_rel_error"] < 0.1
+    assert metrics["velocity_l2_rel_error"] < 0.15
+    assert metrics["kinetic_energy_rel_error"] < 0.05
+
+
+def test_small_run_history_and_snapshots(small_run):
+    _, _, _, out_dir = small_run
+    summary = json.loads((out_dir / "summary.json").read_text())
+    history = io.read_history(out_dir / "history.h5")
+    assert history
+    lengths = {len(v) for v in history.values()}
+    assert lengths == {summary["steps"]}
+
+    root = ET.parse(out_dir / "snapshots.xmf").getroot()
+    frames = [g for g in root.iter("Grid") if g.get("GridType") == "Uniform"]
+    assert len(frames) >= 2  # the initial and the final state
+    times = [float(g.find("Time").get("Value")) for g in frames]
+    assert times[0] == 0.0 and times[-1] == pytest.approx(0.02)
+    files = sorted((out_dir / "snapshots").glob("*.h5"))
+    assert len(files) == len(frames)
+    for item in root.iter("DataItem"):
+        assert (out_dir / item.text.split(":")[0]).exists()
+    last, attrs = io.read_snapshot(files[-1])
+    assert attrs["time"] == pytest.approx(0.02) and attrs["step"] == summary["steps"]
+    assert last["position"].shape == (N_SMALL, 2)
+    assert np.all(np.isfinite(last["velocity"]))
+    first, attrs0 = io.read_snapshot(files[0])
+    assert attrs0["step"] == 0
+    # the flow moved
+    assert not np.array_equal(first["position"], last["position"])
+
+
+def test_neighbour_overflow_exits_3_and_keeps_a_summary(tmp_path):
+    out_dir = tmp_path / "overflow"
+    rc, out, err = _run(
+        ["run", TGV, *SMALL, "--set", "max_neighbors=8", "--out", str(out_dir), "--quiet"]
+    )
+    assert rc == EXIT_UNHEALTHY
+    assert "max_neighbors" in err
+    assert "Traceback" not in err
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["status"] != "ok"
+    assert "max_neighbors" in summary["status"]
+    assert summary["params"]["max_neighbors"] == 8
+    assert summary["metrics"] == {}

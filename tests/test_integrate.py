@@ -1,0 +1,125 @@
+"""The ISPH step and rollout: physics on short runs, gradients, transforms, failure paths."""
+
+import logging
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import scenes, simulate
+from jaxsph.integrate import make_step, rollout
+from jaxsph.state import Status
+
+# One small TGV configuration shared by most tests, so it compiles once. Shifting is off:
+# over 10 steps from a lattice it has nothing to fix, and the test isolates the integrator.
+TGV_SMALL = {"nx": 32, "t_end": 0.1, "cg_tol": 1e-12, "shifting": False}
+
+
+@pytest.fixture(scope="module")
+def tgv_small():
+    return scenes.build("taylor-green", TGV_SMALL)
+
+
+def test_taylor_green_short_run_follows_analytic_decay(tgv_small):
+    result = simulate.simulate(tgv_small)
+    m = result.summary["metrics"]
+    print("TGV nx=32 t=0.1:", m)
+    assert result.summary["status"] == "ok"
+    assert m["u_max_rel_error"] < 1e-3
+    assert m["kinetic_energy_rel_error"] < 3e-3
+    assert m["velocity_l2_rel_error"] < 6e-3
+    assert result.summary["cg_residual_max"] <= 10 * tgv_small.config.cg_tol
+
+
+def test_second_run_does_not_recompile(tgv_small, caplog):
+    simulate.simulate(tgv_small)
+    before = simulate.compile_count
+    with jax.log_compiles(), caplog.at_level(logging.WARNING):
+        again = scenes.build("taylor-green", TGV_SMALL)  # rebuilt scene, same static config
+        simulate.simulate(again)
+    assert simulate.compile_count == before
+    assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
+
+
+@pytest.mark.parametrize("precision", ["float32", "float64"])
+def test_state_structure_and_dtypes_are_stable(precision):
+    scene = scenes.build("taylor-green", {"nx": 12, "precision": precision})
+    step = make_step(scene.config)
+
+    def through_cond(state):
+        # lax.cond requires both branches to return identical structure and dtypes
+        return jax.lax.cond(True, lambda s: step(s, scene.params)[0], lambda s: s, state)
+
+    out = jax.jit(through_cond)(scene.state)
+    in_types = jax.tree_util.tree_map(lambda a: (a.shape, a.dtype), scene.state)
+    out_types = jax.tree_util.tree_map(lambda a: (a.shape, a.dtype), out)
+    assert in_types == out_types
+    assert out.position.dtype == jnp.dtype(precision)
+
+
+def test_jit_equals_no_jit(tgv_small):
+    step = make_step(tgv_small.config)
+    a, _ = step(tgv_small.state, tgv_small.params)
+    b, _ = jax.jit(step)(tgv_small.state, tgv_small.params)
+    np.testing.assert_allclose(a.velocity, b.velocity, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.position, b.position, rtol=1e-12, atol=1e-14)
+
+
+def test_gradient_wrt_viscosity_matches_finite_differences(tgv_small):
+    """d(kinetic energy after 5 steps)/d(nu), reverse mode through CG, vs central FD."""
+
+    def energy(nu):
+        params = eqx.tree_at(lambda p: p.viscosity, tgv_small.params, nu)
+        final, _, _ = rollout(tgv_small.config, tgv_small.state, params, 5)
+        fluid = final.is_fluid
+        return 0.5 * jnp.sum(jnp.where(fluid, final.mass * jnp.sum(final.velocity**2, -1), 0))
+
+    nu = tgv_small.params.viscosity
+    value, grad = jax.jit(jax.value_and_grad(energy))(nu)
+    eps = 1e-5 * nu
+    f = jax.jit(energy)
+    fd = (f(nu + eps) - f(nu - eps)) / (2 * eps)
+    rel = abs(float(grad - fd)) / abs(float(fd))
+    print(f"dKE/dnu: autodiff {float(grad):.10e}, FD {float(fd):.10e}, rel diff {rel:.2e}")
+    assert np.isfinite(float(value))
+    assert rel < 1e-5
+
+
+def test_throw_raises_under_jit_and_status_is_returned_without():
+    scene = scenes.build("taylor-green", {"nx": 12, "max_neighbors": 8, "t_end": 0.01})
+    final, _, taken = jax.jit(lambda s, p: rollout(scene.config, s, p, 3, throw=False))(
+        scene.state, scene.params
+    )
+    assert int(final.status) & Status.NEIGHBOR_OVERFLOW
+    assert int(np.sum(np.asarray(taken))) == 1  # the run froze after the failing step
+    with pytest.raises(Exception, match="stopped unhealthy"):
+        out, _, _ = jax.jit(lambda s, p: rollout(scene.config, s, p, 3, throw=True))(
+            scene.state, scene.params
+        )
+        jax.block_until_ready(out)
+
+
+def test_poiseuille_transient_proper_beats_pseudo_no_slip():
+    """Start-up Poiseuille flow at t = 0.3 against the series solution (Morris et al. 1997)."""
+    errors = {}
+    for model in ("proper", "pseudo"):
+        scene = scenes.build("poiseuille", {"nx": 10, "t_end": 0.3, "no_slip": model})
+        errors[model] = simulate.simulate(scene).summary["metrics"]["u_linf_error_over_umax"]
+    print("Poiseuille nx=10 t=0.3 u_linf/u_max:", errors)
+    assert errors["proper"] < 0.01
+    assert errors["pseudo"] > 2 * errors["proper"]
+
+
+def test_simulation_error_keeps_output(tmp_path):
+    from jaxsph import io
+
+    scene = scenes.build("taylor-green", {"nx": 12, "max_neighbors": 8, "t_end": 0.01})
+    with pytest.raises(simulate.SimulationError, match="max_neighbors") as err:
+        simulate.simulate(scene, out_dir=tmp_path)
+    assert "step 1" in str(err.value)
+    summary = (tmp_path / "summary.json").read_text()
+    assert "max_neighbors" in summary
+    history = io.read_history(tmp_path / "history.h5")
+    assert history["status"][-1] & Status.NEIGHBOR_OVERFLOW

@@ -1,0 +1,146 @@
+"""Consistency of the SPH operators on disordered particles (validation ladder rung 1)."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import operators
+from jaxsph.neighbors import find_neighbors
+from jaxsph.scenes._build import lattice_mass
+from jaxsph.scenes._spec import lattice
+from jaxsph.state import Config
+
+NX = 24
+
+
+@pytest.fixture(scope="module")
+def jittered():
+    """Particles on a periodic unit square jittered by 20 % of dx; geometry and volumes."""
+    dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    rng = np.random.default_rng(0)
+    x = lattice(NX, NX, dx) + rng.uniform(-0.2, 0.2, (NX * NX, 2)) * dx
+    x = jnp.asarray(np.mod(x, 1.0))
+    active = jnp.ones(NX * NX, dtype=bool)
+    nbrs = find_neighbors(config, x, active)
+    assert int(nbrs.status) == 0
+    pairs = operators.pair_geometry(config, x, nbrs)
+    mass = jnp.full(NX * NX, lattice_mass(config, 1.0))
+    rho = operators.summation_density(config, pairs, mass, active)
+    return config, x, pairs, mass, rho, mass / rho
+
+
+def test_corrected_gradient_is_exact_for_linear_fields(jittered):
+    config, x, pairs, mass, rho, volume = jittered
+    g = jnp.array([0.7, -1.3])
+    # f_j - f_i for a linear field, via the pair vector (x_j - x_i = -r_ij)
+    df = -jnp.sum(pairs.r_ij * g[None, None, :], axis=-1) * pairs.mask
+    correction = operators.correction_matrix(pairs, volume)
+    kernel_gradient = operators.corrected_kernel_gradient(pairs, correction)
+    v_j = pairs.gather(volume) * pairs.mask
+    corrected = jnp.sum((v_j * df)[..., None] * kernel_gradient, axis=1)
+    plain = jnp.sum((v_j * df)[..., None] * pairs.grad_w, axis=1)
+    err_corrected = float(
+        jnp.max(jnp.linalg.norm(corrected - g[None], axis=1)) / jnp.linalg.norm(g)
+    )
+    err_plain = float(jnp.max(jnp.linalg.norm(plain - g[None], axis=1)) / jnp.linalg.norm(g))
+    print(f"linear-field gradient error: corrected {err_corrected:.2e}, difference {err_plain:.2e}")
+    assert err_corrected < 1e-10
+    assert err_plain > 1e-3  # the uncorrected estimate is not exact on disordered particles
+
+
+def test_gradient_models_on_a_linear_pressure(jittered):
+    """Eq. 3+4 exact; Eq. 2 (sum) and Eq. 3 (difference) are not. Uses a global linear
+    pressure on a non-periodic patch (interior particles only)."""
+    config, x, pairs, mass, rho, volume = jittered
+    g = jnp.array([1.0, 2.0])
+    # a linear pressure centred in the box; only particles far from the periodic seam count
+    p = jnp.sum((x - 0.5) * g[None, :], axis=1)
+    interior = np.all(np.abs(np.asarray(x) - 0.5) < 0.5 - 2 * config.cutoff, axis=1)
+    correction = operators.correction_matrix(pairs, volume)
+    results = {}
+    for model in ("sum", "difference", "corrected"):
+        cfg = Config(**{**config.__dict__, "gradient_model": model})
+        acc = operators.pressure_acceleration(cfg, pairs, p, rho, mass, correction, 1.0)
+        grad = -np.asarray(acc * rho[:, None])[interior]
+        results[model] = float(np.max(np.linalg.norm(grad - np.asarray(g)[None], axis=1)))
+    print("max |grad p error| / |g| on 20 % jitter:", {k: v / 2.236 for k, v in results.items()})
+    assert results["corrected"] < 1e-10
+    assert results["difference"] > 1e-3 and results["sum"] > 1e-3
+
+
+def test_blend_interpolates_between_sum_and_corrected(jittered):
+    config, x, pairs, mass, rho, volume = jittered
+    p = jnp.sin(2 * jnp.pi * x[:, 0]) * jnp.cos(2 * jnp.pi * x[:, 1])
+    correction = operators.correction_matrix(pairs, volume)
+
+    def acc(model, b):
+        cfg = Config(**{**config.__dict__, "gradient_model": model})
+        return operators.pressure_acceleration(cfg, pairs, p, rho, mass, correction, b)
+
+    np.testing.assert_allclose(acc("blend", 0.0), acc("sum", 1.0), atol=1e-13)
+    np.testing.assert_allclose(acc("blend", 1.0), acc("corrected", 1.0), atol=1e-13)
+    mid = 0.5 * (acc("sum", 1.0) + acc("corrected", 1.0))
+    np.testing.assert_allclose(acc("blend", 0.5), mid, atol=1e-13)
+
+
+def test_renormalised_laplacian_is_exact_for_quadratics_on_lattice():
+    """Morris Laplacian of |x - x_i|^2 is 2 d = 4; the renormalised one hits it exactly."""
+    dx = 1.0 / NX
+    for renorm, tol in ((True, 1e-3), (False, 0.1)):
+        config = Config(
+            capacity=NX * NX,
+            dx=dx,
+            lower=(0.0, 0.0),
+            upper=(1.0, 1.0),
+            periodic=(True, True),
+            laplacian_renormalised=renorm,
+        )
+        x = jnp.asarray(lattice(NX, NX, dx))
+        nbrs = find_neighbors(config, x, jnp.ones(NX * NX, dtype=bool))
+        pairs = operators.pair_geometry(config, x, nbrs)
+        volume = jnp.full(NX * NX, dx * dx / 1.0)
+        coeff = operators.laplacian_coefficients(config, pairs, volume)
+        # f_j - f_i = |x_j - x_i|^2 around each particle
+        lap = jnp.sum(coeff * (0.0 - pairs.dist**2), axis=1)
+        error = float(jnp.max(jnp.abs(lap - 4.0)) / 4.0)
+        print(f"renormalised={renorm}: Laplacian of quadratic rel. error {error:.2e}")
+        assert error < tol
+        if not renorm:
+            assert error > 1e-2  # the plain Morris form is biased on this lattice (h = 1.3 dx)
+
+
+def test_summation_density_of_full_lattice_is_rest_density():
+    dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    x = jnp.asarray(lattice(NX, NX, dx))
+    active = jnp.ones(NX * NX, dtype=bool)
+    pairs = operators.pair_geometry(config, x, find_neighbors(config, x, active))
+    mass = jnp.full(NX * NX, lattice_mass(config, 1.7))
+    rho = operators.summation_density(config, pairs, mass, active)
+    np.testing.assert_allclose(rho, 1.7, rtol=1e-12)
+
+
+def test_divergence_of_linear_velocity_with_correction(jittered):
+    """div of u = A x (trace A) is exact with the corrected kernel gradient."""
+    config, x, pairs, mass, rho, volume = jittered
+    a = jnp.array([[0.3, -0.8], [1.1, 0.5]])
+    du = -jnp.einsum("ab,nkb->nka", a, pairs.r_ij)  # u_j - u_i
+    correction = operators.correction_matrix(pairs, volume)
+    kernel_gradient = operators.corrected_kernel_gradient(pairs, correction)
+    v_j = pairs.gather(volume) * pairs.mask
+    div = jnp.sum(v_j * jnp.sum(du * kernel_gradient, axis=-1), axis=1)
+    np.testing.assert_allclose(div, float(jnp.trace(a)), rtol=1e-10)
+
+
+def test_correction_falls_back_to_identity_without_neighbours():
+    config = Config(capacity=3, dx=0.1, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(False,) * 2)
+    x = jnp.array([[0.1, 0.1], [0.5, 0.5], [0.9, 0.9]])  # isolated particles
+    active = jnp.ones(3, dtype=bool)
+    pairs = operators.pair_geometry(config, x, find_neighbors(config, x, active))
+    correction = operators.correction_matrix(pairs, jnp.full(3, 0.01))
+    np.testing.assert_array_equal(correction, np.broadcast_to(np.eye(2), (3, 2, 2)))

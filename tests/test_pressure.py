@@ -1,0 +1,96 @@
+"""The PPE operator is SPD and the projection removes the divergence (DESIGN sec. 6)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import operators, pressure, scenes
+from jaxsph.boundaries import extrapolate_wall_pressure
+from jaxsph.integrate import kernel_gradient_for, particle_volume
+from jaxsph.neighbors import find_neighbors
+
+
+@pytest.fixture(scope="module")
+def cavity_geometry():
+    """A small cavity (fluid + walls) with spare inactive slots, particles jittered."""
+    scene = scenes.build("lid-driven-cavity", {"nx": 16, "capacity": 700})
+    state, config = scene.state, scene.config
+    rng = np.random.default_rng(1)
+    jitter = rng.uniform(-0.15, 0.15, state.position.shape) * config.dx
+    x = jnp.where(state.is_fluid[:, None], state.position + jitter, state.position)
+    state = state.__class__(**{**state.__dict__, "position": x})
+    nbrs = find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, nbrs)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, scene.params)
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    return scene, state, pairs, volume, coeff
+
+
+def test_operator_is_symmetric_positive_definite(cavity_geometry):
+    scene, state, pairs, volume, coeff = cavity_geometry
+    unknown = state.is_fluid
+    assert int(jnp.sum(~state.active)) > 0  # padded slots are part of the system
+    matvec, diagonal = pressure.poisson_operator(pairs, coeff, volume, unknown, gauge=True)
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    for kx, ky in (keys[:2], keys[2:]):
+        x = jax.random.normal(kx, volume.shape)
+        y = jax.random.normal(ky, volume.shape)
+        lhs, rhs = jnp.dot(matvec(x), y), jnp.dot(x, matvec(y))
+        assert abs(float(lhs - rhs)) <= 1e-12 * abs(float(lhs))
+        assert float(jnp.dot(x, matvec(x))) > 0
+    assert bool(jnp.all(diagonal > 0))
+
+
+def test_projection_reduces_divergence(cavity_geometry):
+    """alpha = 0: CG reaches its tolerance; div u falls well below that of u*.
+
+    u* is a smooth, compressible field with zero normal velocity on the walls (the wall
+    particles carry zero velocity, as after a predictor step).
+    """
+    scene, state, pairs, volume, coeff = cavity_geometry
+    config, params = scene.config, scene.params
+    fluid = state.is_fluid
+    x = state.position
+    u_star = jnp.where(
+        fluid[:, None],
+        jnp.stack(
+            [
+                jnp.sin(jnp.pi * x[:, 0]) * jnp.sin(jnp.pi * x[:, 1]) ** 2,
+                x[:, 0] * (1 - x[:, 0]) * jnp.sin(2 * jnp.pi * x[:, 1]),
+            ],
+            1,
+        ),
+        state.velocity,
+    )
+    correction, grad_kernel = kernel_gradient_for(config, pairs, volume)
+    dt = params.dt
+    div_star = operators.divergence(pairs, u_star, volume, grad_kernel)
+    tol = 1e-10
+    p_fluid, residual = pressure.solve_pressure(
+        pairs,
+        coeff,
+        volume,
+        params.density / dt * div_star,
+        unknown=fluid,
+        source_rows=fluid,
+        x0=jnp.zeros_like(volume),
+        tol=tol,
+        maxiter=5000,
+    )
+    assert float(residual) <= 1.5 * tol
+    rho = jnp.full_like(volume, params.density)
+    p = extrapolate_wall_pressure(pairs, p_fluid, rho, fluid, state.is_wall, None)
+    a_p = operators.pressure_acceleration(config, pairs, p, rho, state.mass, correction, 1.0)
+    u_new = jnp.where(fluid[:, None], u_star + dt * a_p, u_star)
+    div_new = operators.divergence(pairs, u_new, volume, grad_kernel)
+    before = float(jnp.sqrt(jnp.mean(div_star[fluid] ** 2)))
+    after = float(jnp.sqrt(jnp.mean(div_new[fluid] ** 2)))
+    print(f"rms divergence: u* {before:.3e} -> u^n+1 {after:.3e} (factor {before / after:.1f})")
+    assert after < before / 5
+    # the gauge: zero mean over the unknowns, inactive slots untouched
+    unknown = fluid
+    total = float(jnp.sum(jnp.where(unknown, p_fluid, 0.0)))
+    assert abs(total) < 1e-8 * float(jnp.sum(jnp.abs(p_fluid)))
+    assert bool(jnp.all(jnp.where(state.active, True, p == 0.0)))
