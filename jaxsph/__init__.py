@@ -1,5 +1,49 @@
-"""jaxsph: differentiable incompressible SPH in JAX."""
+"""jaxsph: differentiable incompressible SPH (stabilised ISPH) in JAX.
+
+The Python API mirrors the CLI with the same names::
+
+    import jaxsph
+    result = jaxsph.run("taylor-green", nx=50, re=100, t_end=1.0)   # jaxsph run taylor-green
+    result.summary["metrics"]
+    jaxsph.scenes.SCENES["taylor-green"].parameters                 # jaxsph scenes
+
+Lower-level pieces (``scenes.build``, the driver ``simulate``, ``integrate.rollout``,
+``make_step``) compose with ``jax.grad``/``jax.vmap``/``jax.jit``. Importing jaxsph enables
+64-bit floats in JAX (``jax_enable_x64``): float64 is a supported precision and needs it;
+float32 runs stay float32.
+"""
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from jaxsph import scenes  # noqa: E402
+from jaxsph.driver import RunResult, SimulationError, simulate  # noqa: E402
+from jaxsph.integrate import make_step, rollout  # noqa: E402
+from jaxsph.scenes import ParameterError  # noqa: E402
+from jaxsph.state import Config, Kind, Params, State, Status  # noqa: E402
+
+
+def run(scene: str, *, out_dir=None, progress: bool = False, throw: bool = True, **params):
+    """Build ``scene`` with ``params`` (the names of ``jaxsph run --set``) and run it.
+
+    Returns a ``RunResult`` (final state, history, summary); see ``simulate``.
+    """
+    return simulate(scenes.build(scene, params), out_dir=out_dir, progress=progress, throw=throw)
+
+
+__all__ = [
+    "Config",
+    "Kind",
+    "ParameterError",
+    "Params",
+    "RunResult",
+    "SimulationError",
+    "State",
+    "Status",
+    "make_step",
+    "rollout",
+    "run",
+    "scenes",
+    "simulate",
+]

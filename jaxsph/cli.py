@@ -39,7 +39,7 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from jaxsph.simulate import SimulationError, simulate
+    from jaxsph.driver import SimulationError, simulate
 
     scene = scenes.build(args.scene, parse_assignments(args.set))
     out = args.out or f"runs/{args.scene}"

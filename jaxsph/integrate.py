@@ -1,25 +1,32 @@
-"""The stabilised ISPH step (Cummins & Rudman 1999 projection; Asai et al. 2012) and rollouts.
+"""The stabilised ISPH step (projection method; Cummins & Rudman 1999, Asai et al. 2012).
 
-One step, for fluid particles (walls keep their positions and prescribed velocities), after
-Cummins & Rudman (1999):
+One step, drift-kick-drift, for fluid particles (walls keep their positions and prescribed
+velocities):
 
-0. advect ``x* = x^n + dt u^n``; neighbour list at x* (the only one built per step); optional
-   particle shifting (Xu et al. 2009) of x* with a Taylor correction of u^n and p^n;
+0. drift ``x^{n+1/2} = x^n + dt/2 u^n``; neighbour list at x^{n+1/2} (the only one built per
+   step); optional particle shifting (Xu et al. 2009) with a Taylor correction of u^n and p;
 1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
    configured no-slip model);
-2. pressure at x*: ``<lap p> = rho0/dt <div u*> + alpha (rho0 - rho*)/dt^2`` (seed Eq. 1, with
-   the summation density at x*);
+2. pressure (seed Eq. 1) at x^{n+1/2}:
+   ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``;
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
-4. ``x^{n+1} = x^n + dt (u^n + u^{n+1}) / 2`` and periodic wrap.
+4. drift ``x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}`` and periodic wrap.
+
+Why the middle term: the projection must make u^{n+1} divergence-free where it will be used,
+at x^{n+1}, but the divergence is measured at x^{n+1/2}. Moving points by ``delta = dt/2 u``
+changes the divergence of a carried field by ``-tr(grad u grad delta)``, so the target at
+x^{n+1/2} is ``dt/2 tr(grad u grad u)`` instead of 0. Without it the pressure of the first step
+is half the physical one and the whole run lags by dt/2, a first-order error (measured on the
+Taylor-Green vortex, nx = 32, t = 0.1, no shifting: velocity L2 error 3.4, 1.8, 0.83, 0.39 % at
+cfl = 0.4, 0.2, 0.1, 0.05 without the term; 0.30, 0.30, 0.34, 0.38 % with it, where the
+spatial error dominates).
 
 Only the components a configuration needs are traced: no correction matrix for the sum or
 difference models, no shifting pass when shifting is off, no wall terms without walls, no body
 force unless ``Config.body_force``.
 
-``make_step(config)`` returns ``step(state, params) -> (state, diagnostics)``. Once
-``state.status`` is non-zero the step returns the state unchanged (the failing state is kept
-for diagnosis) and the driver stops. ``rollout`` scans the step; it is pure and un-jitted, so
-``grad``/``vmap``/``jit`` compose outside it.
+``make_step(config)`` returns ``step(state, params) -> (state, diagnostics)``. ``rollout``
+scans it; it is pure and un-jitted, so ``grad``/``vmap``/``jit`` compose outside it.
 """
 
 from __future__ import annotations

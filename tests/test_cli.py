@@ -11,7 +11,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-import jaxsph.simulate
+import jaxsph.driver
 from jaxsph import io, scenes
 from jaxsph.cli import EXIT_BAD_INPUT, EXIT_UNHEALTHY, main
 
@@ -39,7 +39,7 @@ def no_simulate(monkeypatch):
         calls.append(scene)
         raise Reached
 
-    monkeypatch.setattr(jaxsph.simulate, "simulate", fake)
+    monkeypatch.setattr(jaxsph.driver, "simulate", fake)
     return calls
 
 

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import scenes, simulate
+from jaxsph import driver, scenes
 from jaxsph.integrate import make_step, rollout
 from jaxsph.state import Status
 
@@ -23,7 +23,7 @@ def tgv_small():
 
 
 def test_taylor_green_short_run_follows_analytic_decay(tgv_small):
-    result = simulate.simulate(tgv_small)
+    result = driver.simulate(tgv_small)
     m = result.summary["metrics"]
     print("TGV nx=32 t=0.1:", m)
     assert result.summary["status"] == "ok"
@@ -34,12 +34,12 @@ def test_taylor_green_short_run_follows_analytic_decay(tgv_small):
 
 
 def test_second_run_does_not_recompile(tgv_small, caplog):
-    simulate.simulate(tgv_small)
-    before = simulate.compile_count
+    driver.simulate(tgv_small)
+    before = driver.compile_count
     with jax.log_compiles(), caplog.at_level(logging.WARNING):
         again = scenes.build("taylor-green", TGV_SMALL)  # rebuilt scene, same static config
-        simulate.simulate(again)
-    assert simulate.compile_count == before
+        driver.simulate(again)
+    assert driver.compile_count == before
     assert not [r for r in caplog.records if "Compiling" in r.getMessage()]
 
 
@@ -106,7 +106,7 @@ def test_poiseuille_transient_proper_beats_pseudo_no_slip():
     errors = {}
     for model in ("proper", "pseudo"):
         scene = scenes.build("poiseuille", {"nx": 10, "t_end": 0.3, "no_slip": model})
-        errors[model] = simulate.simulate(scene).summary["metrics"]["u_linf_error_over_umax"]
+        errors[model] = driver.simulate(scene).summary["metrics"]["u_linf_error_over_umax"]
     print("Poiseuille nx=10 t=0.3 u_linf/u_max:", errors)
     assert errors["proper"] < 0.01
     assert errors["pseudo"] > 2 * errors["proper"]
@@ -116,10 +116,32 @@ def test_simulation_error_keeps_output(tmp_path):
     from jaxsph import io
 
     scene = scenes.build("taylor-green", {"nx": 12, "max_neighbors": 8, "t_end": 0.01})
-    with pytest.raises(simulate.SimulationError, match="max_neighbors") as err:
-        simulate.simulate(scene, out_dir=tmp_path)
+    with pytest.raises(driver.SimulationError, match="max_neighbors") as err:
+        driver.simulate(scene, out_dir=tmp_path)
     assert "step 1" in str(err.value)
     summary = (tmp_path / "summary.json").read_text()
     assert "max_neighbors" in summary
     history = io.read_history(tmp_path / "history.h5")
     assert history["status"][-1] & Status.NEIGHBOR_OVERFLOW
+
+
+def test_free_slip_walls_exert_no_shear():
+    """Body-forced channel with free-slip walls accelerates as a plug: u = F t everywhere."""
+    scene = scenes.build("poiseuille", {"nx": 10, "t_end": 0.3, "no_slip": "free_slip"})
+    result = driver.simulate(scene)
+    fluid = np.asarray(result.final.is_fluid)
+    u = np.asarray(result.final.velocity)[fluid]
+    expected = float(scene.params.body_force[0]) * float(result.final.time)
+    np.testing.assert_allclose(u[:, 0], expected, rtol=1e-5)  # no-slip would be ~1e-2 off
+    # fluid sliding over the wall lattice breaks its symmetry: a small normal velocity remains
+    assert np.max(np.abs(u[:, 1])) < 3e-3 * expected
+
+
+def test_api_run_matches_cli_names():
+    import jaxsph
+
+    result = jaxsph.run("taylor-green", nx=32, t_end=0.1, cg_tol=1e-12, shifting=False)
+    reference = driver.simulate(scenes.build("taylor-green", TGV_SMALL))
+    assert result.summary["metrics"] == reference.summary["metrics"]
+    with pytest.raises(jaxsph.ParameterError, match="nx"):
+        jaxsph.run("taylor-green", nx=2)

@@ -1,0 +1,31 @@
+"""Heavy validations of issue #2 (opt in: ``pytest -m slow``); numbers are in the README."""
+
+import pytest
+
+import jaxsph
+
+pytestmark = pytest.mark.slow
+
+
+def test_taylor_green_re100_nx50():
+    m = jaxsph.run("taylor-green", nx=50, t_end=1.0).summary["metrics"]
+    assert m["u_max_rel_error"] <= 0.01
+
+
+def test_taylor_green_converges():
+    errors = [
+        jaxsph.run("taylor-green", nx=nx, t_end=1.0).summary["metrics"]["velocity_l2_rel_error"]
+        for nx in (25, 100)
+    ]
+    assert errors[1] < errors[0] / 2
+
+
+@pytest.mark.parametrize("t_end", [1.0, 10.0])
+def test_poiseuille_proper_no_slip(t_end):
+    m = jaxsph.run("poiseuille", nx=20, t_end=t_end).summary["metrics"]
+    assert m["u_linf_error_over_umax"] <= 0.01
+
+
+def test_lid_driven_cavity_re100_nx50():
+    m = jaxsph.run("lid-driven-cavity", nx=50).summary["metrics"]
+    assert m["ghia_u_rms"] <= 0.03 and m["ghia_v_rms"] <= 0.03
