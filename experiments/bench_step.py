@@ -66,7 +66,6 @@ def bench(nx: int, precision: str, repeats: int) -> dict:
             volume,
             source,
             unknown=fluid,
-            source_rows=fluid,
             x0=x0,
             tol=config.cg_tol,
             maxiter=config.cg_maxiter,

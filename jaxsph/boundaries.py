@@ -34,7 +34,13 @@ from jaxtyping import Array, Float
 
 
 class AbstractSolid(abc.ABC):
-    """A solid region given by its signed distance (positive inside the solid)."""
+    """A solid region given by its signed distance (positive inside the solid).
+
+    Subclasses are frozen dataclasses with a ``model`` field: the wall-velocity model of this
+    solid, or None for ``Config.wall_velocity_model``.
+    """
+
+    model: str | None
 
     @abc.abstractmethod
     def sdf(self, x: Float[Array, "... 2"]) -> Float[Array, ...]:
@@ -43,11 +49,16 @@ class AbstractSolid(abc.ABC):
 
 @dataclasses.dataclass(frozen=True)
 class SlabWalls(AbstractSolid):
-    """Two plane walls normal to ``axis``: solid below ``lower`` and above ``upper``."""
+    """Two plane walls normal to ``axis``: solid below ``lower`` and above ``upper``.
+
+    ``model`` overrides ``Config.wall_velocity_model`` for this solid (e.g. free-slip channel
+    sides around a no-slip cylinder).
+    """
 
     axis: int
     lower: float
     upper: float
+    model: str | None = None
 
     def sdf(self, x):
         c = x[..., self.axis]
@@ -60,6 +71,7 @@ class BoxExterior(AbstractSolid):
 
     lower: tuple[float, float]
     upper: tuple[float, float]
+    model: str | None = None
 
     def sdf(self, x):
         lo = jnp.asarray(self.lower, dtype=x.dtype)
@@ -80,6 +92,7 @@ class Disk(AbstractSolid):
 
     center: tuple[float, float]
     radius: float
+    model: str | None = None
 
     def sdf(self, x):
         d = x - jnp.asarray(self.center, dtype=x.dtype)
@@ -90,11 +103,14 @@ class Disk(AbstractSolid):
 
 def solid_sdf(solids: tuple[AbstractSolid, ...], x: Float[Array, "n 2"]) -> Float[Array, " n"]:
     """Signed distance to the union of ``solids`` (max of the members' SDFs)."""
-    values = [s.sdf(x) for s in solids]
-    out = values[0]
-    for v in values[1:]:
-        out = jnp.maximum(out, v)
-    return out
+    return jnp.max(jnp.stack([s.sdf(x) for s in solids]), axis=0)
+
+
+def solid_owner(solids: tuple[AbstractSolid, ...], sdfs: list[Array]) -> Array:
+    """Index of the solid each point lies deepest in (the solid a wall particle belongs to)."""
+    if len(solids) == 1:
+        return jnp.zeros(sdfs[0].shape, dtype=jnp.int32)
+    return jnp.argmax(jnp.stack(sdfs), axis=0).astype(jnp.int32)
 
 
 def no_slip_factor(
@@ -145,3 +161,44 @@ def extrapolate_wall_pressure(
     safe = jnp.where(norm > 0, norm, 1.0)
     wall_p = jnp.where(norm > 0, total / safe, 0.0)
     return jnp.where(is_wall, wall_p, pressure)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelBuffers:
+    """Inflow and outflow buffers of a channel along x (the seed's circulating channel).
+
+    Inflow buffer ``[inflow_start, inflow_end)``: particles move with the prescribed velocity
+    ``U(t) profile(y)`` (Dirichlet velocity) and get the pressure extrapolated from the fluid
+    (Neumann); one crossing ``x = inflow_end`` becomes fluid and spawns a replacement one
+    buffer length upstream into a free slot. Outflow buffer ``[outflow_start, outflow_end)``:
+    fluid crossing ``outflow_start`` freezes its velocity and pressure (the pressure is a
+    Dirichlet value of the PPE) and keeps moving; past ``outflow_end`` its slot is freed.
+
+    Attributes:
+        inflow_start, inflow_end, outflow_start, outflow_end: buffer limits in x.
+        y_lower, y_upper: channel extent (for the parabolic profile).
+        profile: "uniform" or "parabolic" (mean speed U, peak 1.5 U).
+        ramp_time: the inflow speed rises as U (1 - cos(pi t / ramp_time)) / 2 up to it.
+    """
+
+    inflow_start: float
+    inflow_end: float
+    outflow_start: float
+    outflow_end: float
+    y_lower: float
+    y_upper: float
+    profile: str = "uniform"
+    ramp_time: float = 1.0
+
+    def inflow_velocity(self, y: Array, t: Array, speed: Array) -> Array:
+        """Prescribed inflow velocity [n, 2] at heights y, time t, mean speed ``speed``."""
+        ramp = jnp.where(
+            t < self.ramp_time, 0.5 * (1.0 - jnp.cos(jnp.pi * t / self.ramp_time)), 1.0
+        )
+        if self.profile == "parabolic":
+            eta = (y - self.y_lower) / (self.y_upper - self.y_lower)
+            shape = 6.0 * eta * (1.0 - eta)
+        else:
+            shape = jnp.ones_like(y)
+        ux = speed * ramp * shape
+        return jnp.stack([ux, jnp.zeros_like(ux)], axis=-1)

@@ -117,7 +117,7 @@ def simulate(
     for chunk in range(n_chunks):
         state, diags, taken = compiled(state, scene.params, stop)
         taken = np.asarray(taken)
-        records.append({k: np.asarray(v)[taken] for k, v in _diag_dict(diags).items()})
+        records.append({k: v[taken] for k, v in _diag_dict(diags).items()})
         status = int(state.status)
         bar.update(
             int(state.step),
@@ -205,7 +205,15 @@ def _offending_particle(config: Config, state: State, status: int) -> str:
 
 
 def _diag_dict(diags) -> dict[str, np.ndarray]:
-    return {f.name: getattr(diags, f.name) for f in dataclasses.fields(diags)}
+    """Per-step diagnostics as 1-D series; vectors split into ``name_x`` and ``name_y``."""
+    out = {}
+    for f in dataclasses.fields(diags):
+        value = np.asarray(getattr(diags, f.name))
+        if value.ndim == 2:
+            out[f"{f.name}_x"], out[f"{f.name}_y"] = value[:, 0], value[:, 1]
+        else:
+            out[f.name] = value
+    return out
 
 
 def _snapshot(out: pathlib.Path, index: int, state: State):

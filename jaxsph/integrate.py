@@ -38,19 +38,26 @@ from jaxtyping import Array, Float
 
 from jaxsph import boundaries, operators, pressure, shifting
 from jaxsph.neighbors import find_neighbors, wrap_periodic
-from jaxsph.state import Config, Params, State, Status
+from jaxsph.state import Config, Kind, Params, State, Status
 
 CG_FAIL_FACTOR = 10.0  # flag CG_NOT_CONVERGED when the true residual exceeds this x cg_tol
 
 
 class StepDiagnostics(eqx.Module):
-    """Per-step scalars recorded in the time history."""
+    """Per-step scalars recorded in the time history.
+
+    ``force_pressure`` and ``force_viscous`` are the pressure and viscous parts of the force
+    of the fluid on the body ``Config.force_solid`` (zero when there is none).
+    """
 
     time: Float[Array, ""]
     kinetic_energy: Float[Array, ""]
     max_speed: Float[Array, ""]
     cg_residual: Float[Array, ""]
     density_error: Float[Array, ""]
+    n_fluid: Array
+    force_pressure: Float[Array, " 2"]
+    force_viscous: Float[Array, " 2"]
     status: Array
 
 
@@ -59,7 +66,7 @@ def uses_correction(config: Config) -> bool:
 
 
 def particle_volume(config: Config, state: State, density, params: Params):
-    """V = m / rho for fluid (summation density) and m / rho0 for walls."""
+    """V = m / rho with the summation density for fluid and rho0 for walls and buffers."""
     rho = jnp.where(state.is_fluid, density, params.density)
     return state.mass / rho, rho
 
@@ -72,29 +79,55 @@ def kernel_gradient_for(config: Config, pairs, volume):
     return None, pairs.grad_w
 
 
-def viscous_acceleration(config: Config, state: State, pairs, lap_coeff, params: Params):
-    """nu <lap u>_i with wall pairs through the no-slip model (Morris et al. 1997)."""
+def wall_pairs(config: Config, state: State, pairs):
+    """(wall-neighbour mask, no-slip factor beta_ij, owning solid of each neighbour) per pair.
+
+    Each wall particle belongs to the solid it lies deepest in; beta follows that solid's
+    wall-velocity model with distances to that solid's surface (Morris et al. 1997).
+    """
+    sdfs = [solid.sdf(state.position) for solid in config.solids]
+    owner = pairs.gather(boundaries.solid_owner(config.solids, sdfs))
+    beta = jnp.zeros(pairs.mask.shape, dtype=state.position.dtype)
+    for k, solid in enumerate(config.solids):
+        model = solid.model or config.wall_velocity_model
+        b_k = boundaries.no_slip_factor(model, -sdfs[k], pairs.gather(sdfs[k]), config.dx)
+        beta = jnp.where(owner == k, b_k, beta)
+    return pairs.gather(state.is_wall), beta, owner
+
+
+def viscous_pair_terms(config: Config, state: State, pairs, lap_coeff, params, walls):
+    """nu c_ij (u_i - u_j) per pair; wall pairs through the no-slip model: u_i - u_j is
+    replaced by beta_ij (u_i - u_w) (Morris et al. 1997)."""
     u = state.velocity
     du = u[:, None, :] - pairs.gather(u)
-    if config.has_walls:
-        sdf = boundaries.solid_sdf(config.solids, state.position)
-        beta = boundaries.no_slip_factor(
-            config.wall_velocity_model, -sdf, pairs.gather(sdf), config.dx
-        )
-        wall_j = pairs.gather(state.is_wall)
+    if walls is not None:
+        wall_j, beta, _ = walls
         du = jnp.where(wall_j[..., None], beta[..., None] * du, du)
-    return params.viscosity * jnp.sum(lap_coeff[..., None] * du, axis=1)
+    return params.viscosity * lap_coeff[..., None] * du
+
+
+def body_force(state: State, terms, body_j):
+    """Force on a body: minus the sum over fluid i of m_i times its pair terms with the body."""
+    per_particle = jnp.sum(jnp.where(body_j[..., None], terms, 0.0), axis=1)
+    return -jnp.sum(jnp.where(state.is_fluid[:, None], state.mass[:, None] * per_particle, 0), 0)
 
 
 def make_step(config: Config):
     """Build the ISPH step for a static configuration."""
+    buffers = config.buffers
 
     def step(state: State, params: Params) -> tuple[State, StepDiagnostics]:
-        fluid, active = state.is_fluid, state.active
+        fluid, active, moving = state.is_fluid, state.active, state.moving
         dt = params.dt
+        if buffers is not None:
+            u_in = buffers.inflow_velocity(state.position[:, 1], state.time, params.inflow_speed)
+            inflow = state.kind == Kind.INFLOW
+            state = eqx.tree_at(
+                lambda s: s.velocity, state, jnp.where(inflow[:, None], u_in, state.velocity)
+            )
         # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
         x_half = jnp.where(
-            fluid[:, None], state.position + 0.5 * dt * state.velocity, state.position
+            moving[:, None], state.position + 0.5 * dt * state.velocity, state.position
         )
         state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_half))
         nbrs = find_neighbors(config, state.position, active)
@@ -111,6 +144,8 @@ def make_step(config: Config):
             velocity, p_old = shifting.taylor_correct(
                 pairs, correction, volume, shift, state.velocity, state.pressure
             )
+            velocity = jnp.where(fluid[:, None], velocity, state.velocity)
+            p_old = jnp.where(fluid, p_old, state.pressure)
             state = eqx.tree_at(
                 lambda s: (s.position, s.velocity, s.pressure),
                 state,
@@ -122,9 +157,11 @@ def make_step(config: Config):
         volume, rho_model = particle_volume(config, state, rho, params)
         correction, grad_kernel = kernel_gradient_for(config, pairs, volume)
         lap_coeff = operators.laplacian_coefficients(config, pairs, volume)
+        walls = wall_pairs(config, state, pairs) if config.has_walls else None
 
         # 1. predictor
-        accel = viscous_acceleration(config, state, pairs, lap_coeff, params)
+        visc_terms = viscous_pair_terms(config, state, pairs, lap_coeff, params, walls)
+        accel = jnp.sum(visc_terms, axis=1)
         if config.body_force:
             accel = accel + params.body_force[None, :]
         u_star = jnp.where(fluid[:, None], state.velocity + dt * accel, state.velocity)
@@ -140,32 +177,40 @@ def make_step(config: Config):
             - 0.5 * params.density * strain
             + params.alpha * (params.density - rho) / dt**2
         )
+        outflow = state.kind == Kind.OUTFLOW if buffers is not None else None
         p, residual = pressure.solve_pressure(
             pairs,
             lap_coeff,
             volume,
             source,
             unknown=fluid,
-            source_rows=fluid,
             x0=state.pressure,
             tol=config.cg_tol,
             maxiter=config.cg_maxiter,
+            fixed=outflow,
         )
-        if config.has_walls:
+        neumann = state.is_wall if buffers is None else state.is_wall | (state.kind == Kind.INFLOW)
+        if config.has_walls or buffers is not None:
             force = params.body_force if config.body_force else None
-            p = boundaries.extrapolate_wall_pressure(
-                pairs, p, rho_model, fluid, state.is_wall, force
-            )
+            p = boundaries.extrapolate_wall_pressure(pairs, p, rho_model, fluid, neumann, force)
 
         # 3. corrector; 4. drift x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}
-        a_p = operators.pressure_acceleration(
+        p_terms = operators.pressure_pair_terms(
             config, pairs, p, rho_model, state.mass, correction, params.gradient_blend
         )
+        a_p = jnp.sum(p_terms, axis=1)
         u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
         x_new = state.position + 0.5 * dt * u_new
-        x_new = wrap_periodic(config, jnp.where(fluid[:, None], x_new, state.position))
+        x_new = wrap_periodic(config, jnp.where(moving[:, None], x_new, state.position))
 
-        status = state.status | nbrs.status | health_bits(config, state, x_new, u_new, residual)
+        zero2 = jnp.zeros(2, dtype=x_new.dtype)
+        f_pressure, f_viscous = zero2, zero2
+        if config.force_solid is not None:
+            wall_j, _, owner = walls
+            body_j = wall_j & (owner == config.force_solid)
+            f_pressure = body_force(state, p_terms, body_j)
+            f_viscous = body_force(state, -visc_terms, body_j)
+
         new = State(
             position=x_new,
             velocity=u_new,
@@ -175,8 +220,10 @@ def make_step(config: Config):
             kind=state.kind,
             time=state.time + dt,
             step=state.step + 1,
-            status=status,
+            status=state.status | nbrs.status | health_bits(config, state, x_new, u_new, residual),
         )
+        if buffers is not None:
+            new = buffer_transitions(buffers, new, params)
         speed2 = jnp.sum(u_new**2, axis=-1)
         diag = StepDiagnostics(
             time=new.time,
@@ -184,11 +231,62 @@ def make_step(config: Config):
             max_speed=jnp.sqrt(jnp.max(jnp.where(fluid, speed2, 0.0))),
             cg_residual=residual,
             density_error=jnp.max(jnp.where(fluid, jnp.abs(rho / params.density - 1.0), 0.0)),
-            status=status,
+            n_fluid=jnp.sum(new.is_fluid).astype(jnp.int32),
+            force_pressure=f_pressure,
+            force_viscous=f_viscous,
+            status=new.status,
         )
         return new, diag
 
     return step
+
+
+def buffer_transitions(buffers, state: State, params: Params) -> State:
+    """Kind changes at the channel buffers, with slot recycling (fixed capacity).
+
+    Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
+    becomes outflow (velocity and pressure frozen from now on); inflow particles past
+    ``inflow_end`` become fluid, and each spawns a replacement one buffer length upstream in
+    a free slot (the i-th crossing particle takes the i-th free slot, so no slot is booked
+    twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to the
+    profile at the new time.
+    """
+    x, kind = state.position, state.kind
+    n = kind.shape[0]
+    freed = (kind == Kind.OUTFLOW) & (x[:, 0] >= buffers.outflow_end)
+    leaving = (kind == Kind.FLUID) & (x[:, 0] >= buffers.outflow_start)
+    crossing = (kind == Kind.INFLOW) & (x[:, 0] >= buffers.inflow_end)
+    kind = jnp.where(freed, Kind.INACTIVE, kind)
+    kind = jnp.where(leaving, Kind.OUTFLOW, kind)
+    kind = jnp.where(crossing, Kind.FLUID, kind)
+
+    free = kind == Kind.INACTIVE
+    n_cross = jnp.sum(crossing)
+    source = jnp.nonzero(crossing, size=n, fill_value=0)[0]
+    free_rank = jnp.cumsum(free) - 1
+    take = free & (free_rank < n_cross)
+    src = source[jnp.clip(free_rank, 0, n - 1)]
+    length = buffers.inflow_end - buffers.inflow_start
+    spawn_x = x[src] - jnp.asarray([length, 0.0], dtype=x.dtype)[None, :]
+    x = jnp.where(take[:, None], spawn_x, x)  # freed slots stay put: inactive is masked out
+    kind = jnp.where(take, Kind.INFLOW, kind)
+    pressure = jnp.where(take, state.pressure[src], jnp.where(freed, 0.0, state.pressure))
+    inflow = kind == Kind.INFLOW
+    u_in = buffers.inflow_velocity(x[:, 1], state.time, params.inflow_speed)
+    velocity = jnp.where(inflow[:, None], u_in, jnp.where(freed[:, None], 0.0, state.velocity))
+    overflow = n_cross > jnp.sum(free)
+    status = state.status | jnp.where(overflow, Status.CAPACITY_OVERFLOW, 0).astype(jnp.int32)
+    return State(
+        position=x,
+        velocity=velocity,
+        pressure=pressure,
+        density=state.density,
+        mass=state.mass,
+        kind=kind.astype(jnp.int32),
+        time=state.time,
+        step=state.step,
+        status=status,
+    )
 
 
 def skipped_diagnostics(state: State) -> StepDiagnostics:
@@ -200,6 +298,9 @@ def skipped_diagnostics(state: State) -> StepDiagnostics:
         max_speed=zero,
         cg_residual=zero,
         density_error=zero,
+        n_fluid=jnp.sum(state.is_fluid).astype(jnp.int32),
+        force_pressure=jnp.zeros(2, dtype=state.time.dtype),
+        force_viscous=jnp.zeros(2, dtype=state.time.dtype),
         status=state.status,
     )
 

@@ -120,16 +120,39 @@ def difference_gradient(
     return jnp.sum((weight[..., None] * df[..., :, None]) * kernel_gradient[..., None, :], axis=1)
 
 
-def sum_pressure_acceleration(
+def pressure_pair_terms(
+    config: Config,
     pairs: Pairs,
     pressure: Float[Array, " n"],
     density: Float[Array, " n"],
     mass: Float[Array, " n"],
-) -> Float[Array, "n 2"]:
-    """-<grad p / rho>_i of the symmetric sum model (seed Eq. 2)."""
-    p_over_rho2 = pressure / density**2
-    coeff = pairs.gather(mass) * (pairs.gather(p_over_rho2) + p_over_rho2[:, None]) * pairs.mask
-    return -jnp.sum(coeff[..., None] * pairs.grad_w, axis=1)
+    correction: Float[Array, "n 2 2"] | None,
+    blend: Float[Array, ""],
+) -> Float[Array, "n k 2"]:
+    """Contribution of neighbour j to -grad p / rho at i, for the configured model.
+
+    sum (seed Eq. 2):        -m_j (p_j / rho_j^2 + p_i / rho_i^2) grad W_ij
+    difference (Eq. 3):      -V_j (p_j - p_i) grad W_ij / rho_i
+    corrected (Eqs. 3 + 4):  -V_j (p_j - p_i) L_i grad W_ij / rho_i
+    blend:                   (1 - b) sum + b corrected
+    Summing over j gives the acceleration; summing over a body's particles gives its force.
+    """
+    model = config.gradient_model
+    terms = 0.0
+    if model in ("sum", "blend"):
+        p_over_rho2 = pressure / density**2
+        coeff = pairs.gather(mass) * (pairs.gather(p_over_rho2) + p_over_rho2[:, None])
+        summed = -(coeff * pairs.mask)[..., None] * pairs.grad_w
+        if model == "sum":
+            return summed
+        terms = (1.0 - blend) * summed
+    kernel_gradient = (
+        pairs.grad_w if model == "difference" else corrected_kernel_gradient(pairs, correction)
+    )
+    dp = (pairs.gather(pressure) - pressure[:, None]) * pairs.mask
+    v_j = pairs.gather(mass / density)
+    diff = -(v_j * dp / density[:, None])[..., None] * kernel_gradient
+    return terms + blend * diff if model == "blend" else diff
 
 
 def pressure_acceleration(
@@ -142,18 +165,8 @@ def pressure_acceleration(
     blend: Float[Array, ""],
 ) -> Float[Array, "n 2"]:
     """-grad p / rho with the configured gradient model (seed Eqs. 2-4)."""
-    model = config.gradient_model
-    if model == "sum":
-        return sum_pressure_acceleration(pairs, pressure, density, mass)
-    volume = mass / density
-    kernel_gradient = (
-        pairs.grad_w if model == "difference" else corrected_kernel_gradient(pairs, correction)
-    )
-    diff = -difference_gradient(pairs, pressure, volume, kernel_gradient) / density[:, None]
-    if model == "blend":
-        summed = sum_pressure_acceleration(pairs, pressure, density, mass)
-        return (1.0 - blend) * summed + blend * diff
-    return diff
+    terms = pressure_pair_terms(config, pairs, pressure, density, mass, correction, blend)
+    return jnp.sum(terms, axis=1)
 
 
 def divergence(

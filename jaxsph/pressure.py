@@ -11,9 +11,11 @@ Sign convention and symmetry: row i is multiplied by ``-V_i``, giving
     (A p)_i = sum_j a_ij (p_i - p_j),   a_ij = -V_i c_ij = -V_i V_j F_ij kappa_ij >= 0,
 
 a weighted graph Laplacian whose entries are exactly symmetric, hence symmetric positive
-semi-definite. Rows that are not unknowns (inactive slots, and wall particles, which the step
-leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are the
-identity with zero right-hand side. In periodic and closed boxes the
+semi-definite. Rows that are not unknowns (inactive slots; wall and inflow particles, which the
+step leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are
+the identity with zero right-hand side. Dirichlet particles (the outflow buffer's frozen
+pressure) are identity rows too; their couplings move to the right-hand side. Without any
+Dirichlet particle (periodic or closed boxes) the
 constant null space is removed by adding ``eps * 1 1^T / n`` over the unknowns and projecting
 the source to zero mean: the regularised operator is SPD and its solution is the zero-mean
 solution of the singular one.
@@ -38,33 +40,37 @@ def poisson_operator(
     laplacian_coeff: Float[Array, "n k"],
     volume: Float[Array, " n"],
     unknown: Bool[Array, " n"],
-    gauge: bool,
+    fixed: Bool[Array, " n"] | None,
 ):
-    """Return (matvec, diagonal) of the SPD PPE operator A over the unknown rows.
+    """Return (matvec, diagonal, a_ij) of the SPD PPE operator A over the unknown rows.
 
     Args:
         pairs: neighbour pairs.
         laplacian_coeff: c_ij = V_j F_ij (kappa_ij) from ``laplacian_coefficients``.
         volume: particle volumes V_i.
         unknown: rows solved for; other rows are identity rows.
-        gauge: remove the constant null space (no Dirichlet row exists).
+        fixed: Dirichlet particles (their couplings add to the diagonal; their values go to
+            the right-hand side), or None: then the constant null space is removed.
     """
-    coupled = unknown[:, None] & pairs.gather(unknown) & pairs.mask
-    a_ij = jnp.where(coupled, -volume[:, None] * laplacian_coeff, 0.0)
-    diagonal = jnp.sum(a_ij, axis=1)
+    a_ij = jnp.where(pairs.mask, -volume[:, None] * laplacian_coeff, 0.0)
+    a_ij = jnp.where(unknown[:, None], a_ij, 0.0)
+    to_unknown = jnp.where(pairs.gather(unknown), a_ij, 0.0)
+    coupled = unknown if fixed is None else unknown | fixed
+    diagonal = jnp.sum(jnp.where(pairs.gather(coupled), a_ij, 0.0), axis=1)
     n_unknown = jnp.maximum(jnp.sum(unknown), 1)
     eps = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown  # mean diagonal
+    gauge = fixed is None
     if gauge:
         diagonal = diagonal + eps / n_unknown
     diagonal = jnp.where(unknown, diagonal, 1.0)
 
     def matvec(x):
-        ax = jnp.sum(a_ij * (x[:, None] - pairs.gather(x)), axis=1)
+        ax = diagonal * x - jnp.sum(to_unknown * pairs.gather(x), axis=1)
         if gauge:
-            ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown
+            ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown - eps / n_unknown * x
         return jnp.where(unknown, ax, x)
 
-    return matvec, diagonal
+    return matvec, diagonal, a_ij
 
 
 def solve_pressure(
@@ -74,33 +80,40 @@ def solve_pressure(
     source: Float[Array, " n"],
     *,
     unknown: Bool[Array, " n"],
-    source_rows: Bool[Array, " n"],
     x0: Float[Array, " n"],
     tol: float,
     maxiter: int,
+    fixed: Bool[Array, " n"] | None = None,
 ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
-    """Solve <lap p>_i = source_i on ``source_rows`` (zero source on the other unknowns).
-
-    The constant null space is removed (zero-mean pressure over the unknowns).
+    """Solve <lap p>_i = source_i for the unknown rows.
 
     Args:
         pairs, laplacian_coeff, volume: as for ``poisson_operator``.
-        source: right-hand side of seed Eq. 1 per particle.
-        unknown: rows solved for (fluid and wall particles).
-        source_rows: unknown rows that carry ``source`` (fluid); other unknowns get zero.
-        x0: warm start.
+        source: right-hand side of seed Eq. 1 per particle (read on unknown rows only).
+        unknown: rows solved for (fluid particles).
+        x0: warm start; on ``fixed`` rows, their prescribed (Dirichlet) pressure.
         tol, maxiter: CG relative tolerance and iteration budget.
+        fixed: Dirichlet particles, or None for a zero-mean solution (no Dirichlet row).
 
     Returns:
-        (pressure, true relative residual |b - A p| / |b|).
+        (pressure, true relative residual |b - A p| / |b|); fixed rows keep their value,
+        other non-unknown rows are 0.
     """
-    matvec, diagonal = poisson_operator(pairs, laplacian_coeff, volume, unknown, gauge=True)
-    b = jnp.where(source_rows, -volume * source, 0.0)
-    n_rows = jnp.maximum(jnp.sum(source_rows), 1)
-    b = jnp.where(source_rows, b - jnp.sum(b) / n_rows, 0.0)
-    x0 = jnp.where(unknown, x0, 0.0)
+    matvec, diagonal, a_ij = poisson_operator(pairs, laplacian_coeff, volume, unknown, fixed)
+    b = jnp.where(unknown, -volume * source, 0.0)
+    if fixed is None:
+        n_rows = jnp.maximum(jnp.sum(unknown), 1)
+        b = jnp.where(unknown, b - jnp.sum(b) / n_rows, 0.0)
+        x0 = jnp.where(unknown, x0, 0.0)
+    else:
+        p_fixed = jnp.where(fixed, x0, 0.0)
+        b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
+        x0 = jnp.where(unknown, x0, 0.0)
     x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=lambda r: r / diagonal)
-    return x, relative_residual(matvec, x, b)
+    residual = relative_residual(matvec, x, b)
+    if fixed is not None:
+        x = jnp.where(fixed, p_fixed, x)
+    return x, residual
 
 
 def relative_residual(matvec, x: Array, b: Array) -> Float[Array, ""]:

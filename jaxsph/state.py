@@ -23,7 +23,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from jaxsph.boundaries import AbstractSolid
+from jaxsph.boundaries import AbstractSolid, ChannelBuffers
 from jaxsph.kernels import AbstractKernel, WendlandC2
 
 DIM = 2
@@ -97,6 +97,8 @@ class Config:
             extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
         shifting: apply Xu et al. (2009) particle shifting with a Taylor correction.
         body_force: include ``Params.body_force`` in the predictor.
+        buffers: inflow/outflow buffers of a channel (None: no buffers).
+        force_solid: index into ``solids`` of the body whose force is recorded (None: none).
         cg_tol: relative residual tolerance of the PPE solve.
         cg_maxiter: iteration budget of the PPE solve.
         precision: "float32" or "float64" for every floating-point array.
@@ -117,6 +119,8 @@ class Config:
     wall_velocity_model: str = "proper"
     shifting: bool = False
     body_force: bool = False
+    buffers: ChannelBuffers | None = None
+    force_solid: int | None = None
     cg_tol: float = 1e-6
     cg_maxiter: int = 1000
     precision: str = "float64"
@@ -139,6 +143,21 @@ class Config:
             f"one of {WALL_VELOCITY_MODELS}",
             self.wall_velocity_model,
         )
+        for solid in self.solids:
+            if solid.model is not None:
+                _check(
+                    solid.model in WALL_VELOCITY_MODELS,
+                    "wall model",
+                    f"one of {WALL_VELOCITY_MODELS}",
+                    solid.model,
+                )
+        if self.force_solid is not None:
+            _check(
+                0 <= self.force_solid < len(self.solids),
+                "force_solid",
+                f"an index into solids (0..{len(self.solids) - 1})",
+                self.force_solid,
+            )
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
@@ -197,6 +216,7 @@ class Params(eqx.Module):
         shift_coefficient: C of Xu et al. (2009) shifting, dr = C * U_max * dt * R.
         gradient_blend: b in [0, 1] for gradient_model "blend" (0 = sum, 1 = corrected).
         body_force: acceleration f applied to fluid particles, shape [2].
+        inflow_speed: mean inflow speed U of a channel with buffers.
     """
 
     viscosity: Float[Array, ""]
@@ -206,6 +226,7 @@ class Params(eqx.Module):
     shift_coefficient: Float[Array, ""]
     gradient_blend: Float[Array, ""]
     body_force: Float[Array, " 2"]
+    inflow_speed: Float[Array, ""]
 
     @staticmethod
     def create(
@@ -217,6 +238,7 @@ class Params(eqx.Module):
         shift_coefficient: float = 0.0,
         gradient_blend: float = 1.0,
         body_force: tuple[float, float] = (0.0, 0.0),
+        inflow_speed: float = 0.0,
         dtype=jnp.float64,
     ) -> Params:
         def scalar(x):
@@ -230,6 +252,7 @@ class Params(eqx.Module):
             shift_coefficient=scalar(shift_coefficient),
             gradient_blend=scalar(gradient_blend),
             body_force=jnp.asarray(body_force, dtype=dtype),
+            inflow_speed=scalar(inflow_speed),
         )
 
 
@@ -269,3 +292,8 @@ class State(eqx.Module):
     @property
     def active(self):
         return self.kind != Kind.INACTIVE
+
+    @property
+    def moving(self):
+        """Particles that are advected: fluid and buffer particles."""
+        return (self.kind == Kind.FLUID) | (self.kind == Kind.INFLOW) | (self.kind == Kind.OUTFLOW)

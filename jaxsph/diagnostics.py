@@ -1,0 +1,213 @@
+"""Post-processing of flow-past-a-cylinder runs: Strouhal number and spectrum of the lift
+coefficient, window statistics of a force coefficient, recirculation (wake) length and the
+steady/shedding regime. Everything is non-dimensional (lengths in diameters D, times in D/U) and
+written with ``jax.numpy``, so it takes numpy or jax arrays. The Strouhal estimator is built to be
+smooth in the signal: the integer peak search on the spectrum only selects a frequency band, and
+the frequency itself is a soft-argmax of the windowed Fourier power over that band, a smooth
+function of the lift values whose band edges sit at the nulls of the Hann main lobe. Its
+``jax.grad`` with respect to the lift history is therefore finite and meaningful, and St varies
+continuously with the shedding frequency instead of snapping to a frequency grid.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+_HALF_WIDTH = 2.0  # soft-argmax band half-width in units of 1/T: the Hann main lobe
+_N_REFINE = 129  # frequencies in the soft-argmax band (spacing 1/(32 T))
+_SHARPNESS = 4  # power exponent q of the soft-argmax
+_ZERO_PAD = 4  # zero padding of the coarse FFT: its bins are <= 1/(4 T) apart
+_CHUNK = 256  # frequencies per batch in lift_spectrum: memory ~ _CHUNK * n_samples
+
+
+def _window(time: ArrayLike, window: float | None):
+    """Samples with ``time >= time[-1] - window`` and their trapezoidal quadrature weights.
+
+    Returns ``(inside, tau, weight)``: the in-window mask, the time since the first in-window
+    sample (0 outside the window, ``tau[-1]`` is the window length T) and the trapezoidal weights
+    of the in-window samples (0 outside, they sum to T), so sums are time integrals even for
+    non-uniform sampling.
+    """
+    if window is not None and not window > 0:
+        raise ValueError(f"window must be positive, got {window}")
+    t = jnp.asarray(time)
+    inside = t >= (t[0] if window is None else t[-1] - window)
+    tau = jnp.where(inside, t - jnp.min(jnp.where(inside, t, t[-1])), 0.0)
+    ends = jnp.concatenate([tau[:1], tau, tau[-1:]])
+    return inside, tau, 0.5 * (ends[2:] - ends[:-2])
+
+
+def _tapered(time: ArrayLike, signal: ArrayLike, window: float | None):
+    """Mean-free, Hann-tapered signal on the window: ``(tau, y, weight, norm, n)``.
+
+    ``y_k = h_k (x_k - <x>)`` with ``h = sin^2(pi tau / T)`` the Hann taper and
+    ``<x> = sum(w x) / T`` the time mean (w: quadrature weights, returned as ``weight``);
+    ``norm = sum(w h) / 2`` (~T/4) is the Fourier amplitude of a unit sine; n is the number of
+    in-window samples.
+    """
+    inside, tau, weight = _window(time, window)
+    x = jnp.where(inside, jnp.asarray(signal), 0.0)
+    mean = jnp.sum(weight * x) / tau[-1]
+    taper = jnp.sin(jnp.pi * tau / tau[-1]) ** 2
+    return tau, taper * (x - mean), weight, 0.5 * jnp.sum(weight * taper), jnp.sum(inside)
+
+
+def _power_at(tau, y, weight, norm, freq):
+    """Fourier power ``|sum_k w_k y_k exp(-2 pi i f tau_k) / norm|^2`` at one frequency [U/D].
+
+    A sine of amplitude A at frequency f gives ``P(f) ~= A^2``.
+    """
+    phase = 2.0 * jnp.pi * freq * tau
+    wy = weight * y
+    return (jnp.sum(wy * jnp.cos(phase)) ** 2 + jnp.sum(wy * jnp.sin(phase)) ** 2) / norm**2
+
+
+def lift_spectrum(
+    time: Float[ArrayLike, " n"],
+    lift: Float[ArrayLike, " n"],
+    *,
+    window: float | None = None,
+    n_freq: int = 2048,
+) -> tuple[Float[Array, " n_freq"], Float[Array, " n_freq"]]:
+    """Windowed Fourier power spectrum of the lift coefficient, for plots.
+
+    On the samples with ``time >= time[-1] - window`` (all if ``window`` is None), of length T,
+    the time mean is removed, a Hann taper ``sin^2(pi (t - t_0) / T)`` is applied and the
+    discrete-time Fourier power ``P(f) = |sum_k w_k x_k exp(-2 pi i f t_k)|^2`` is evaluated
+    directly (so non-uniform sampling is fine), with w_k the taper times the trapezoidal weight.
+    P is normalised so that a sine of amplitude A has a peak of height ~A^2.
+
+    Args:
+        time: sample times [D/U], ascending.
+        lift: lift coefficient Cl at those times.
+        window: length of the analysed tail of the signal [D/U]; None for all of it.
+        n_freq: number of frequencies, evenly spaced from 1/T to the Nyquist frequency
+            ``(n - 1) / (2 T)`` of the n in-window samples.
+
+    Returns:
+        ``(freq, power)``: frequencies [U/D] and the power at them [Cl^2].
+    """
+    tau, y, weight, norm, n = _tapered(time, lift, window)
+    freq = jnp.linspace(1.0 / tau[-1], (n - 1) / (2.0 * tau[-1]), n_freq)
+    power = jax.lax.map(lambda f: _power_at(tau, y, weight, norm, f), freq, batch_size=_CHUNK)
+    return freq, power
+
+
+def strouhal_number(
+    time: Float[ArrayLike, " n"],
+    lift: Float[ArrayLike, " n"],
+    *,
+    diameter: float = 1.0,
+    speed: float = 1.0,
+    window: float | None = None,
+) -> Float[Array, ""]:
+    """Strouhal number ``St = f D / U`` of the dominant frequency f of the lift signal.
+
+    The signal is windowed as in ``lift_spectrum`` (tail of length T, mean removed, Hann taper).
+    The peak is located on a zero-padded FFT of the tapered signal resampled (linear
+    interpolation) onto a uniform grid, with bins at most 1/(4T) apart, searched between 1/T and
+    the Nyquist frequency. This integer search carries no gradient; it only places the band
+    ``|f - f_peak| <= 2/T``, the Hann main lobe. The frequency is then the soft-argmax
+
+        f* = sum_j f_j P(f_j)^4 / sum_j P(f_j)^4
+
+    over 129 frequencies evenly spaced in that band, with P the direct (non-uniform) Fourier power
+    of ``lift_spectrum``. For a sinusoid the main lobe is symmetric, so f* is its frequency, and
+    P^4 vanishes at the lobe edges, so f* varies smoothly with the signal and is differentiable
+    with respect to ``lift`` (the band moving with ``f_peak`` changes f* only negligibly).
+
+    Args:
+        time: sample times [D/U], ascending, uniform or not.
+        lift: lift coefficient Cl at those times.
+        diameter: cylinder diameter D, in the units of ``time * speed``.
+        speed: free-stream speed U.
+        window: length of the analysed tail of the signal [D/U]; None for all of it. The
+            frequency resolution is 1/T, so the window should hold several shedding periods.
+
+    Returns:
+        St as a 0-d array, differentiable with respect to ``lift``.
+    """
+    tau, y, weight, norm, n = _tapered(time, lift, window)
+    span = tau[-1]
+    size = tau.shape[0]
+    uniform = jnp.interp(jnp.linspace(0.0, span, size), tau, jax.lax.stop_gradient(y))
+    n_fft = 1 << (_ZERO_PAD * size - 1).bit_length()
+    coarse = jnp.abs(jnp.fft.rfft(uniform, n=n_fft))
+    coarse_freq = jnp.fft.rfftfreq(n_fft, d=span / (size - 1))
+    band = (coarse_freq >= 1.0 / span) & (coarse_freq <= (n - 1) / (2.0 * span))
+    f_peak = coarse_freq[jnp.argmax(jnp.where(band, coarse, -1.0))]
+    freq = f_peak + jnp.linspace(-_HALF_WIDTH, _HALF_WIDTH, _N_REFINE) / span
+    power = jax.vmap(lambda f: _power_at(tau, y, weight, norm, f))(freq)
+    sharp = (power / jax.lax.stop_gradient(jnp.max(power))) ** _SHARPNESS
+    return jnp.sum(freq * sharp) / jnp.sum(sharp) * diameter / speed
+
+
+def signal_stats(
+    time: Float[ArrayLike, " n"], signal: Float[ArrayLike, " n"], *, window: float | None = None
+) -> dict[str, float]:
+    """Statistics of a signal (e.g. Cl or Cd) over ``time >= time[-1] - window``.
+
+    Time averages use trapezoidal weights (``<g> = sum_k w_k g_k / T``), so non-uniform
+    sampling is handled.
+
+    Args:
+        time: sample times [D/U], ascending.
+        signal: signal values at those times.
+        window: length of the analysed tail [D/U]; None for all of it.
+
+    Returns:
+        ``{"mean": <x>, "rms": sqrt(<(x - <x>)^2>), "amplitude": (max x - min x) / 2}`` as
+        Python floats, in the units of ``signal``.
+    """
+    inside, tau, weight = _window(time, window)
+    x = jnp.asarray(signal)
+    mean = jnp.sum(weight * jnp.where(inside, x, 0.0)) / tau[-1]
+    var = jnp.sum(weight * jnp.where(inside, x - mean, 0.0) ** 2) / tau[-1]
+    high = jnp.max(jnp.where(inside, x, -jnp.inf))
+    low = jnp.min(jnp.where(inside, x, jnp.inf))
+    return {"mean": float(mean), "rms": float(jnp.sqrt(var)), "amplitude": float(high - low) / 2}
+
+
+def recirculation_length(
+    x: Float[ArrayLike, " n"], u_mean: Float[ArrayLike, " n"], *, x_rear: float
+) -> Float[Array, ""]:
+    """Recirculation length L/D of the wake from the time-averaged centreline velocity.
+
+    With ``i`` the first sample behind the body (``x_i > x_rear``) and ``j > i`` the first one
+    with ``u_j >= 0``, the velocity crosses zero at
+
+        x_0 = x_{j-1} - u_{j-1} (x_j - x_{j-1}) / (u_j - u_{j-1})
+
+    (linear interpolation) and ``L = x_0 - x_rear``.
+
+    Args:
+        x: centreline positions [D], ascending.
+        u_mean: time-averaged streamwise velocity there [U].
+        x_rear: rear stagnation point of the body, ``x_c + D/2`` [D].
+
+    Returns:
+        L as a 0-d array [D]: 0.0 if ``u_i >= 0`` (no recirculation), NaN if u never
+        recovers to >= 0 within the samples. Differentiable with respect to ``u_mean`` where a
+        crossing exists.
+    """
+    x = jnp.asarray(x)
+    u = jnp.asarray(u_mean)
+    behind = x > x_rear
+    first = jnp.argmax(behind)
+    recovered = behind & (u >= 0.0) & (jnp.arange(x.shape[0]) > first)
+    j = jnp.argmax(recovered)
+    du = u[j] - u[j - 1]
+    crossing = (u[first] < 0.0) & jnp.any(recovered)
+    x0 = x[j - 1] - u[j - 1] * (x[j] - x[j - 1]) / jnp.where(crossing, du, 1.0)
+    return jnp.where(crossing, x0 - x_rear, jnp.where(u[first] < 0.0, jnp.nan, 0.0))
+
+
+def regime(cl_amplitude: float, *, threshold: float = 0.02) -> str:
+    """Flow regime from the lift fluctuation amplitude ``(max Cl - min Cl) / 2``.
+
+    Returns:
+        ``"steady"`` if ``cl_amplitude < threshold``, else ``"shedding"``.
+    """
+    return "steady" if float(cl_amplitude) < threshold else "shedding"

@@ -1,0 +1,164 @@
+"""Wake diagnostics: Strouhal number and lift spectrum on synthetic lift signals (accuracy,
+windowing, non-uniform sampling, gradient against finite differences, smoothness in the
+frequency), signal statistics, recirculation length and the flow regime."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsph  # noqa: F401  (enables float64)
+from jaxsph.diagnostics import (
+    lift_spectrum,
+    recirculation_length,
+    regime,
+    signal_stats,
+    strouhal_number,
+)
+
+DT = 0.03
+TIME = np.arange(0.0, 200.0 + 1e-9, DT)
+
+
+def _lift(t, f, *, amp=0.8, phase=0.3, noise=0.05, drift=0.002, seed=0):
+    """Synthetic Cl(t): a sine of frequency f, white noise and a linear drift."""
+    rng = np.random.default_rng(seed)
+    return amp * np.sin(2 * np.pi * f * t + phase) + noise * rng.standard_normal(t.size) + drift * t
+
+
+@pytest.mark.parametrize("f", [0.165, 0.2])
+def test_strouhal_recovers_the_shedding_frequency(f):
+    assert float(strouhal_number(TIME, _lift(TIME, f))) == pytest.approx(f, rel=3e-3)
+    # St = f D / U: the same signal with D = 2, U = 4
+    st = strouhal_number(TIME, _lift(TIME, f), diameter=2.0, speed=4.0)
+    assert float(st) == pytest.approx(f / 2, rel=3e-3)
+
+
+@pytest.mark.parametrize("f", [0.165, 0.2])
+def test_strouhal_analyses_only_the_window(f):
+    # an initial transient at another frequency is ignored with a short window (8 periods)
+    lift = np.where(TIME < 120.0, _lift(TIME, 0.11, amp=2.0), _lift(TIME, f))
+    assert float(strouhal_number(TIME, lift, window=50.0)) == pytest.approx(f, rel=3e-3)
+    assert float(strouhal_number(TIME, lift)) == pytest.approx(0.11, rel=3e-3)
+
+
+@pytest.mark.parametrize("f", [0.165, 0.2])
+def test_strouhal_with_non_uniform_sampling(f):
+    rng = np.random.default_rng(1)
+    jittered = TIME + rng.uniform(-0.4, 0.4, TIME.size) * DT
+    scattered = np.sort(rng.uniform(0.0, 200.0, TIME.size))
+    for t in (jittered, scattered):
+        assert float(strouhal_number(t, _lift(t, f))) == pytest.approx(f, rel=3e-3)
+
+
+def test_strouhal_gradient_matches_central_differences():
+    lift = _lift(TIME, 0.165, noise=0.0) + 0.1 * np.sin(2 * np.pi * 0.5 * TIME)
+    st = jax.jit(lambda cl: strouhal_number(TIME, cl))
+    grad = np.asarray(jax.jit(jax.grad(lambda cl: strouhal_number(TIME, cl)))(lift))
+    assert np.all(np.isfinite(grad)) and np.any(grad != 0.0)
+    rng = np.random.default_rng(2)
+    directions = [rng.standard_normal(TIME.size) for _ in range(3)]
+    directions.append(np.cos(2 * np.pi * 0.17 * TIME))  # pulls the peak towards 0.17
+    eps = 1e-4
+    for v in directions:
+        fd = (float(st(lift + eps * v)) - float(st(lift - eps * v))) / (2 * eps)
+        assert grad @ v == pytest.approx(fd, rel=1e-5)
+
+
+def test_strouhal_varies_smoothly_with_the_frequency():
+    # the sweep crosses several bins of the coarse peak search: a grid-snapping estimator
+    # would step by ~1e-3 here, 20 times the sweep increment
+    freqs = jnp.linspace(0.164, 0.166, 41)
+    sweep = jax.jit(
+        jax.vmap(
+            lambda f: strouhal_number(TIME, 0.5 * jnp.sin(2 * jnp.pi * f * TIME) + 1e-3 * TIME)
+        )
+    )
+    st = np.asarray(sweep(freqs))
+    np.testing.assert_allclose(st, freqs, atol=1e-6)
+    np.testing.assert_allclose(np.diff(st) / np.diff(np.asarray(freqs)), 1.0, atol=1e-3)
+
+
+def test_lift_spectrum_grid_and_peak():
+    amp, f = 0.8, 0.2
+    freq, power = lift_spectrum(TIME, _lift(TIME, f, amp=amp), n_freq=4096)
+    span = TIME[-1] - TIME[0]
+    assert freq.shape == power.shape == (4096,)
+    assert float(freq[0]) == pytest.approx(1 / span)
+    assert float(freq[-1]) == pytest.approx((TIME.size - 1) / (2 * span))
+    assert np.all(np.asarray(power) >= 0.0)
+    peak = int(jnp.argmax(power))
+    assert abs(float(freq[peak]) - f) <= float(freq[1] - freq[0])
+    # normalised to amplitude^2 at the peak (the grid point is off-peak by <= half a step)
+    assert float(jnp.max(power)) == pytest.approx(amp**2, rel=0.1)
+    # the window restricts the analysed tail: the resolution becomes 1/window
+    freq, _ = lift_spectrum(TIME, _lift(TIME, f), window=50.0, n_freq=8)
+    assert float(freq[0]) == pytest.approx(1 / 50.0, rel=1e-3)
+
+
+def test_window_must_be_positive():
+    with pytest.raises(ValueError, match="window"):
+        strouhal_number(TIME, _lift(TIME, 0.2), window=0.0)
+
+
+def test_signal_stats_of_a_sine():
+    amp, f, mean = 0.7, 0.2, 1.3
+    t = np.linspace(0.0, 200.0, 6001)  # 40 whole periods
+    stats = signal_stats(t, mean + amp * np.sin(2 * np.pi * f * t))
+    assert all(type(v) is float for v in stats.values())
+    assert stats["mean"] == pytest.approx(mean, abs=1e-12)
+    assert stats["rms"] == pytest.approx(amp / np.sqrt(2), rel=1e-12)
+    # the samples miss the crests by at most half a step
+    assert amp * np.cos(np.pi * f * (t[1] - t[0])) <= stats["amplitude"] <= amp
+    # only the window counts: a large start-up transient before t = 100 is ignored
+    signal = np.where(t < 100.0, 5.0 * np.cos(t), mean + amp * np.sin(2 * np.pi * f * t))
+    assert signal_stats(t, signal, window=50.0) == pytest.approx(stats, rel=1e-12)
+
+
+X_REAR = 0.5
+X = np.arange(-2.0, 15.0, 0.02)
+
+
+def _wake(deficit, length_scale=1.5):
+    """u(x) = 1 - deficit exp(-(x - x_rear) / b) behind the body, an arbitrary 0.3 elsewhere:
+    zero at x_rear + b log(deficit) when deficit > 1."""
+    behind = np.exp(-(X - X_REAR) / length_scale)
+    return np.where(X > X_REAR, 1.0 - deficit * behind, 0.3)
+
+
+def test_recirculation_length_of_an_exponential_wake():
+    length = recirculation_length(X, _wake(2.5), x_rear=X_REAR)
+    assert float(length) == pytest.approx(1.5 * np.log(2.5), abs=1e-4)
+
+
+def test_recirculation_length_without_recirculation_or_recovery():
+    no_bubble = _wake(0.5)
+    assert float(recirculation_length(X, no_bubble, x_rear=X_REAR)) == 0.0
+    grad = jax.grad(lambda u: recirculation_length(X, u, x_rear=X_REAR))(no_bubble)
+    np.testing.assert_array_equal(grad, 0.0)
+    never = np.where(X > X_REAR, -0.2, 0.3)
+    assert np.isnan(float(recirculation_length(X, never, x_rear=X_REAR)))
+    beyond_samples = _wake(1e6)  # would recover at x ~ 21
+    assert np.isnan(float(recirculation_length(X, beyond_samples, x_rear=X_REAR)))
+
+
+def test_recirculation_length_gradient_matches_central_differences():
+    u = _wake(2.5)
+    length = jax.jit(lambda u: recirculation_length(X, u, x_rear=X_REAR))
+    grad = np.asarray(jax.jit(jax.grad(lambda u: recirculation_length(X, u, x_rear=X_REAR)))(u))
+    (support,) = np.nonzero(grad)
+    assert support.size == 2 and support[1] == support[0] + 1
+    assert u[support[0]] < 0.0 <= u[support[1]]
+    rng = np.random.default_rng(3)
+    eps = 1e-6
+    for v in [*np.eye(X.size)[support], rng.standard_normal(X.size)]:
+        fd = (float(length(u + eps * v)) - float(length(u - eps * v))) / (2 * eps)
+        assert grad @ v == pytest.approx(fd, rel=1e-6)
+
+
+def test_regime_threshold():
+    assert regime(0.0) == "steady"
+    assert regime(0.0199) == "steady"
+    assert regime(0.02) == "shedding"
+    assert regime(jnp.asarray(0.4)) == "shedding"
+    assert regime(0.05, threshold=0.1) == "steady"
