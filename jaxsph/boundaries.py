@@ -74,8 +74,8 @@ class BoxExterior(AbstractSolid):
     model: str | None = None
 
     def sdf(self, x):
-        lo = jnp.asarray(self.lower, dtype=x.dtype)
-        hi = jnp.asarray(self.upper, dtype=x.dtype)
+        lo = _point(self.lower, x)
+        hi = _point(self.upper, x)
         centre, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
         q = jnp.abs(x - centre) - half
         outside = jnp.maximum(q, 0.0)
@@ -95,10 +95,15 @@ class Disk(AbstractSolid):
     model: str | None = None
 
     def sdf(self, x):
-        d = x - jnp.asarray(self.center, dtype=x.dtype)
+        d = x - _point(self.center, x)
         sq = jnp.sum(d**2, axis=-1)
         safe = jnp.where(sq > 0, sq, 1.0)
         return self.radius - jnp.where(sq > 0, jnp.sqrt(safe), 0.0)
+
+
+def _point(p: tuple[float, float], x: Array) -> Array:
+    """``p`` as an array broadcastable against points ``x`` of shape [..., 2]."""
+    return jnp.asarray(p, dtype=x.dtype).reshape((1,) * (x.ndim - 1) + (2,))
 
 
 def solid_sdf(solids: tuple[AbstractSolid, ...], x: Float[Array, "n 2"]) -> Float[Array, " n"]:
@@ -190,15 +195,18 @@ class ChannelBuffers:
     profile: str = "uniform"
     ramp_time: float = 1.0
 
-    def inflow_velocity(self, y: Array, t: Array, speed: Array) -> Array:
-        """Prescribed inflow velocity [n, 2] at heights y, time t, mean speed ``speed``."""
-        ramp = jnp.where(
+    def ramp(self, t: Array) -> Array:
+        """Smooth start factor (1 - cos(pi t / ramp_time)) / 2, then 1."""
+        return jnp.where(
             t < self.ramp_time, 0.5 * (1.0 - jnp.cos(jnp.pi * t / self.ramp_time)), 1.0
         )
+
+    def inflow_velocity(self, y: Array, t: Array, speed: Array) -> Array:
+        """Prescribed inflow velocity [n, 2] at heights y, time t, mean speed ``speed``."""
         if self.profile == "parabolic":
             eta = (y - self.y_lower) / (self.y_upper - self.y_lower)
             shape = 6.0 * eta * (1.0 - eta)
         else:
             shape = jnp.ones_like(y)
-        ux = speed * ramp * shape
+        ux = speed * self.ramp(t) * shape
         return jnp.stack([ux, jnp.zeros_like(ux)], axis=-1)

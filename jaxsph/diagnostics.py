@@ -211,3 +211,31 @@ def regime(cl_amplitude: float, *, threshold: float = 0.02) -> str:
         ``"steady"`` if ``cl_amplitude < threshold``, else ``"shedding"``.
     """
     return "steady" if float(cl_amplitude) < threshold else "shedding"
+
+
+def sph_interpolate(x, values, volume, probes, *, h, kernel, block: int = 256):
+    """Shepard-normalised SPH interpolation at probe points (numpy, brute force over blocks).
+
+    f(p) = sum_j V_j f_j W(|p - x_j|) / sum_j V_j W(|p - x_j|); also returns the Shepard sum
+    S(p) = sum_j V_j W, which is 1 inside well-filled fluid and drops in voids.
+
+    Args:
+        x: [n, 2] particle positions; values: [n, c] particle values; volume: [n] volumes.
+        probes: [m, 2] points; h, kernel: smoothing length and kernel.
+
+    Returns:
+        (interpolated [m, c], shepard [m]); NaN where no particle is within the support.
+    """
+    import numpy as np
+
+    x, values, volume = np.asarray(x), np.asarray(values), np.asarray(volume)
+    out, shepard = [], []
+    for start in range(0, len(probes), block):
+        p = np.asarray(probes[start : start + block])
+        r = np.linalg.norm(p[:, None, :] - x[None, :, :], axis=-1)
+        w = np.asarray(kernel.w(r, h)) * volume[None, :]
+        s = w.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.append((w @ values) / s[:, None])
+        shepard.append(s)
+    return np.concatenate(out), np.concatenate(shepard)

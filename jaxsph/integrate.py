@@ -107,7 +107,8 @@ def viscous_pair_terms(config: Config, state: State, pairs, lap_coeff, params, w
 
 
 def body_force(state: State, terms, body_j):
-    """Force on a body: minus the sum over fluid i of m_i times its pair terms with the body."""
+    """Force on a body: minus the sum over fluid i of m_i times its acceleration terms from the
+    body's particles (Newton's third law for pair forces)."""
     per_particle = jnp.sum(jnp.where(body_j[..., None], terms, 0.0), axis=1)
     return -jnp.sum(jnp.where(state.is_fluid[:, None], state.mass[:, None] * per_particle, 0), 0)
 
@@ -120,10 +121,8 @@ def make_step(config: Config):
         fluid, active, moving = state.is_fluid, state.active, state.moving
         dt = params.dt
         if buffers is not None:
-            u_in = buffers.inflow_velocity(state.position[:, 1], state.time, params.inflow_speed)
-            inflow = state.kind == Kind.INFLOW
             state = eqx.tree_at(
-                lambda s: s.velocity, state, jnp.where(inflow[:, None], u_in, state.velocity)
+                lambda s: s.velocity, state, buffer_velocity(buffers, state, params)
             )
         # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
         x_half = jnp.where(
@@ -208,8 +207,11 @@ def make_step(config: Config):
         if config.force_solid is not None:
             wall_j, _, owner = walls
             body_j = wall_j & (owner == config.force_solid)
-            f_pressure = body_force(state, p_terms, body_j)
-            f_viscous = body_force(state, -visc_terms, body_j)
+            # momentum exchange with the body: the antisymmetric sum-model pair force, whose
+            # continuum limit is the surface integral of p n whatever the gradient model
+            exchange = operators.sum_pressure_pair_terms(pairs, p, rho_model, state.mass)
+            f_pressure = body_force(state, exchange, body_j)
+            f_viscous = body_force(state, visc_terms, body_j)
 
         new = State(
             position=x_new,
@@ -239,6 +241,21 @@ def make_step(config: Config):
         return new, diag
 
     return step
+
+
+def buffer_velocity(buffers, state: State, params: Params):
+    """Velocities of buffer particles at the start of a step.
+
+    Inflow: the prescribed profile. Outflow: frozen at crossing, except during the inflow ramp,
+    when the outflow moves with the mean inflow velocity U ramp(t): velocities frozen while the
+    flow accelerates would stall the buffer and pile up the fluid behind it.
+    """
+    kind, y, t = state.kind, state.position[:, 1], state.time
+    u_in = buffers.inflow_velocity(y, t, params.inflow_speed)
+    u = jnp.where((kind == Kind.INFLOW)[:, None], u_in, state.velocity)
+    mean = jnp.stack([params.inflow_speed * buffers.ramp(t), jnp.zeros_like(t)])
+    ramping = (kind == Kind.OUTFLOW) & (t < buffers.ramp_time)
+    return jnp.where(ramping[:, None], mean[None, :], u)
 
 
 def buffer_transitions(buffers, state: State, params: Params) -> State:

@@ -120,6 +120,15 @@ def difference_gradient(
     return jnp.sum((weight[..., None] * df[..., :, None]) * kernel_gradient[..., None, :], axis=1)
 
 
+def sum_pressure_pair_terms(
+    pairs: Pairs, pressure: Float[Array, " n"], density: Float[Array, " n"], mass
+) -> Float[Array, "n k 2"]:
+    """-m_j (p_j / rho_j^2 + p_i / rho_i^2) grad W_ij (seed Eq. 2), antisymmetric in i, j."""
+    p_over_rho2 = pressure / density**2
+    coeff = pairs.gather(mass) * (pairs.gather(p_over_rho2) + p_over_rho2[:, None])
+    return -(coeff * pairs.mask)[..., None] * pairs.grad_w
+
+
 def pressure_pair_terms(
     config: Config,
     pairs: Pairs,
@@ -140,9 +149,7 @@ def pressure_pair_terms(
     model = config.gradient_model
     terms = 0.0
     if model in ("sum", "blend"):
-        p_over_rho2 = pressure / density**2
-        coeff = pairs.gather(mass) * (pairs.gather(p_over_rho2) + p_over_rho2[:, None])
-        summed = -(coeff * pairs.mask)[..., None] * pairs.grad_w
+        summed = sum_pressure_pair_terms(pairs, pressure, density, mass)
         if model == "sum":
             return summed
         terms = (1.0 - blend) * summed

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from jaxsph.scenes import cavity, poiseuille, taylor_green
+from jaxsph.scenes import cavity, cylinder, poiseuille, taylor_green
 from jaxsph.scenes._spec import Parameter, ParameterError, Scene, SceneSpec, numerics_parameters
 
 SCENES: dict[str, SceneSpec] = {
@@ -29,6 +29,12 @@ SCENES: dict[str, SceneSpec] = {
             nx=50, nx_min=10, re=100.0, t_end=20.0, shifting=True, no_slip=True
         ),
         build=cavity.build,
+    ),
+    "cylinder": SceneSpec(
+        name="cylinder",
+        doc="flow past a cylinder in a channel with inflow/outflow buffers (the seed paper)",
+        parameters=cylinder.parameters(),
+        build=cylinder.build,
     ),
 }
 

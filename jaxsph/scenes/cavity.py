@@ -14,6 +14,7 @@ import importlib.resources
 import numpy as np
 
 from jaxsph.boundaries import BoxExterior
+from jaxsph.diagnostics import sph_interpolate
 from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
 from jaxsph.scenes._spec import (
     Scene,
@@ -79,13 +80,6 @@ def ghia_profiles() -> dict[str, np.ndarray]:
     return out
 
 
-def interpolate_velocity(x, u, weight, probes, *, h, kernel):
-    """Shepard-normalised SPH interpolation sum_j V_j u_j W / sum_j V_j W at probe points."""
-    r = np.linalg.norm(probes[:, None, :] - x[None, :, :], axis=-1)
-    w = np.asarray(kernel.w(r, h)) * weight[None, :]
-    return (w @ u) / w.sum(axis=1, keepdims=True)
-
-
 def metrics(initial, final, history: dict, *, h, kernel) -> dict:
     """RMS deviation from Ghia et al. (1982) along both centrelines (interior points only)."""
     fluid = np.asarray(final.kind) == Kind.FLUID
@@ -99,7 +93,7 @@ def metrics(initial, final, history: dict, *, h, kernel) -> dict:
         probes = np.stack([np.full_like(coord, 0.5), coord], 1)
         if name == "v":
             probes = probes[:, ::-1]
-        sim = interpolate_velocity(x, u, volume, probes, h=h, kernel=kernel)[:, component]
+        sim = sph_interpolate(x, u, volume, probes, h=h, kernel=kernel)[0][:, component]
         out[f"ghia_{name}_rms"] = float(np.sqrt(np.mean((sim - value) ** 2)))
         out[f"ghia_{name}_max_abs"] = float(np.max(np.abs(sim - value)))
     return out

@@ -1,0 +1,273 @@
+"""Flow past a circular cylinder in a channel with inflow and outflow buffers (the seed paper).
+
+Lengths in diameters D = 1, velocities in the mean inflow speed U = 1, Re = U D / nu. The fluid
+fills x in [0, upstream + downstream], y in [0, width]; the cylinder centre is ``upstream``
+from the inflow and ``center_offset`` above the channel's centreline. An inflow buffer before
+x = 0 and an outflow buffer after the end recycle particle slots (``boundaries.ChannelBuffers``).
+The cylinder is one kernel support of wall particles cut from the same lattice, inside the
+exact circle (its signed distance gives the proper no-slip extrapolation). Channel sides are
+free-slip walls, no-slip walls or periodic.
+
+Metrics: drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass filtered by a running
+mean of width ``force_filter``), their pressure and viscous parts, Strouhal number of the
+lift (``diagnostics.strouhal_number``), recirculation length L/D from the rear surface (steady
+runs), and ``wake_void_fraction``: the fraction of probe points
+in the box [rear, rear + 3D] x [y_c - D, y_c + D] where the Shepard sum sum_j V_j W drops below
+1/2, i.e. where the particles have separated and left a void (the seed's Fig. 1a failure).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from jaxsph import diagnostics
+from jaxsph.boundaries import ChannelBuffers, Disk, SlabWalls
+from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
+from jaxsph.scenes._spec import (
+    Parameter,
+    Scene,
+    checked_capacity,
+    make_config,
+    numerics_parameters,
+    steps_for,
+    support_radius,
+    time_step,
+)
+from jaxsph.state import Kind, Params
+
+SIDES = ("free_slip", "no_slip", "periodic")
+VOID_SHEPARD = 0.5
+# shedding if the filtered Cl amplitude exceeds this: above the force noise of coarse runs
+# (0.03 at D/dx = 6, Re 5), below shedding amplitudes (~0.1 just past onset, 0.3 at Re 100)
+REGIME_THRESHOLD = 0.05
+SPEED_FACTOR = 1.5  # U_ref = 1.5 U for the advective time-step limit (speed-up past the body)
+
+
+def parameters() -> tuple[Parameter, ...]:
+    shared = [
+        p
+        for p in numerics_parameters(
+            nx=10, nx_min=4, re=40.0, t_end=40.0, shifting=True, no_slip=True
+        )
+        if p.name != "nx"
+    ]
+    return (
+        Parameter("resolution", 10, "particles per diameter D/dx", int, 4, 200),
+        *shared,
+        Parameter("upstream", 4.0, "inflow to cylinder centre [D]", float, 1.5, 100.0),
+        Parameter("downstream", 8.0, "cylinder centre to outflow [D]", float, 2.0, 500.0),
+        Parameter("width", 8.0, "channel width [D]", float, 2.0, 200.0),
+        Parameter(
+            "center_offset", 0.0, "cylinder centre above the centreline [D]", float, -50.0, 50.0
+        ),
+        Parameter(
+            "inflow_profile",
+            "uniform",
+            "inflow velocity profile (mean U)",
+            str,
+            choices=("uniform", "parabolic"),
+        ),
+        Parameter("sides", "free_slip", "channel sides", str, choices=SIDES),
+        Parameter("ramp_time", 2.0, "inflow ramp-up time [D/U]", float, 0.0, 1e4, low_open=True),
+        Parameter(
+            "average_window",
+            10.0,
+            "averaging window at the end [D/U]",
+            float,
+            0.0,
+            1e6,
+            low_open=True,
+        ),
+        Parameter(
+            "force_filter", 0.5, "running-mean width applied to Cd, Cl [D/U]", float, 0.0, 100.0
+        ),
+    )
+
+
+def build(values: dict) -> Scene:
+    dx = 1.0 / values["resolution"]
+    radius = 0.5
+    cutoff = support_radius(values, dx)
+    length = values["upstream"] + values["downstream"]
+    width = values["width"]
+    yc = 0.5 * width + values["center_offset"]
+    if not (radius + cutoff < yc < width - radius - cutoff):
+        raise _param_error("center_offset", f"|offset| < {0.5 * width - radius - cutoff:.3g}")
+    center = (values["upstream"], yc)
+    n_buffer = wall_layers(cutoff, dx) + 1
+    buffer = n_buffer * dx
+    cols = round(length / dx)
+    rows = round(width / dx)
+    length, width = cols * dx, rows * dx  # snap to the lattice
+
+    i = np.arange(-n_buffer, cols + n_buffer)
+    j = np.arange(rows)
+    gx, gy = np.meshgrid((i + 0.5) * dx, (j + 0.5) * dx, indexing="ij")
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    dist = np.hypot(pts[:, 0] - center[0], pts[:, 1] - center[1])
+    in_body = dist < radius
+    body = pts[in_body & (dist > radius - cutoff - 0.5 * dx)]
+    outside = pts[~in_body]
+    kind = np.where(
+        outside[:, 0] < 0, Kind.INFLOW, np.where(outside[:, 0] >= length, Kind.OUTFLOW, Kind.FLUID)
+    )
+    solids = [Disk(center=center, radius=radius)]
+    parts = [(outside, kind), (body, np.full(len(body), Kind.WALL))]
+    periodic_y = values["sides"] == "periodic"
+    lower_y, upper_y = 0.0, width
+    if not periodic_y:
+        layers = wall_layers(cutoff, dx)
+        wy = np.concatenate(
+            [(np.arange(layers) + 0.5) * -dx, width + (np.arange(layers) + 0.5) * dx]
+        )
+        wx, wy = np.meshgrid((i + 0.5) * dx, wy, indexing="ij")
+        side = np.stack([wx.ravel(), wy.ravel()], axis=1)
+        parts.append((side, np.full(len(side), Kind.WALL)))
+        model = "free_slip" if values["sides"] == "free_slip" else None
+        solids.append(SlabWalls(axis=1, lower=0.0, upper=width, model=model))
+        lower_y, upper_y = -layers * dx, width + layers * dx
+    position = np.concatenate([p for p, _ in parts])
+    kinds = np.concatenate([k for _, k in parts])
+    spare = (n_buffer + 2) * rows  # room for slots in transit between outflow and inflow
+
+    margin = 2 * dx
+    buffers = ChannelBuffers(
+        inflow_start=-buffer,
+        inflow_end=0.0,
+        outflow_start=length,
+        outflow_end=length + buffer,
+        y_lower=0.0,
+        y_upper=width,
+        profile=values["inflow_profile"],
+        ramp_time=values["ramp_time"],
+    )
+    config = make_config(
+        values,
+        capacity=checked_capacity(values, len(position) + spare),
+        dx=dx,
+        lower=(-buffer - margin, lower_y),
+        upper=(length + buffer + margin, upper_y),
+        periodic=(False, periodic_y),
+        solids=tuple(solids),
+        buffers=buffers,
+        force_solid=0,
+    )
+    viscosity = 1.0 / values["re"]
+    peak = 1.5 if values["inflow_profile"] == "parabolic" else 1.0
+    dt_max, limits = time_step(values, h=config.h, u_ref=SPEED_FACTOR * peak, viscosity=viscosity)
+    n_steps, dt = steps_for(values["t_end"], dt_max)
+    state = initial_state(
+        config,
+        position=position,
+        velocity=np.zeros_like(position),
+        kind=kinds,
+        mass=lattice_mass(config, 1.0),
+    )
+    params = Params.create(
+        viscosity=viscosity,
+        dt=dt,
+        alpha=values["alpha"],
+        shift_coefficient=values["shift_coefficient"],
+        gradient_blend=values["gradient_blend"],
+        inflow_speed=1.0,
+        dtype=config.dtype,
+    )
+    geometry = {"center": center, "radius": radius, "length": length, "width": width}
+    score = functools.partial(metrics, geometry=geometry, config=config, values=values)
+    return Scene("cylinder", values, config, params, state, n_steps, limits, score)
+
+
+def _param_error(name, allowed):
+    from jaxsph.scenes._spec import ParameterError
+
+    return ParameterError(
+        f"parameter '{name}' must satisfy {allowed} (cylinder inside the channel)"
+    )
+
+
+def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
+    """Force coefficients, Strouhal number, wake length and the wake-void number."""
+    time = history["time"]
+    scale = 0.5 * 1.0 * 1.0**2 * (2 * geometry["radius"])  # rho U^2 D / 2
+    smooth = functools.partial(running_mean, time=time, width=values["force_filter"])
+    cd_p = smooth(history["force_pressure_x"] / scale)
+    cd_v = smooth(history["force_viscous_x"] / scale)
+    cl = smooth((history["force_pressure_y"] + history["force_viscous_y"]) / scale)
+    window = min(values["average_window"], float(time[-1] - time[0]))
+    cd = diagnostics.signal_stats(time, cd_p + cd_v, window=window)
+    cl_stats = diagnostics.signal_stats(time, cl, window=window)
+    regime = diagnostics.regime(cl_stats["amplitude"], threshold=REGIME_THRESHOLD)
+    strouhal = (
+        float(diagnostics.strouhal_number(time, cl, window=window))
+        if regime == "shedding"
+        else None
+    )
+    wake = wake_profile(final, geometry, config)
+    length = float(diagnostics.recirculation_length(wake[0], wake[1], x_rear=wake[2]))
+    return {
+        "cd_mean": cd["mean"],
+        "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
+        "cd_viscous_mean": diagnostics.signal_stats(time, cd_v, window=window)["mean"],
+        "cl_mean": cl_stats["mean"],
+        "cl_rms": cl_stats["rms"],
+        "cl_amplitude": cl_stats["amplitude"],
+        "strouhal": strouhal,
+        "wake_length_over_d": None if regime == "shedding" or math.isnan(length) else length,
+        "regime": regime,
+        "blockage": 2 * geometry["radius"] / geometry["width"],
+        "wake_void_fraction": wake_void_fraction(final, geometry, config),
+        "fluid_particles_min": int(np.min(history["n_fluid"])),
+        "fluid_particles_max": int(np.max(history["n_fluid"])),
+        "fluid_particles_initial": int(np.sum(np.asarray(initial.kind) == Kind.FLUID)),
+    }
+
+
+def running_mean(signal, *, time, width):
+    """Centred running mean over ``width`` (time units); edges use the samples available.
+
+    The SPH force on a body carries step-to-step noise as fluid particles slide past the wall
+    particles (at the frequency U/dx, 10 per D/U at D/dx = 10); a width of a few dx/U removes
+    it and leaves the shedding (period about 5 D/U) intact.
+    """
+    signal = np.asarray(signal, dtype=np.float64)
+    if width <= 0 or len(signal) < 2:
+        return signal
+    half = max(1, round(0.5 * width / float(time[1] - time[0])))
+    csum = np.concatenate([[0.0], np.cumsum(signal)])
+    idx = np.arange(len(signal))
+    lo, hi = np.maximum(idx - half, 0), np.minimum(idx + half + 1, len(signal))
+    return (csum[hi] - csum[lo]) / (hi - lo)
+
+
+def _fluid(state):
+    fluid = np.asarray(state.kind) == Kind.FLUID
+    x = np.asarray(state.position, dtype=np.float64)[fluid]
+    u = np.asarray(state.velocity, dtype=np.float64)[fluid]
+    volume = (np.asarray(state.mass) / np.asarray(state.density))[fluid]
+    return x, u, volume
+
+
+def wake_profile(state, geometry, config):
+    """(x, u_x, x_rear) on the centreline y = y_c behind the cylinder, at spacing dx / 2."""
+    (xc, yc), r = geometry["center"], geometry["radius"]
+    x_rear = xc + r
+    xs = np.arange(x_rear + 0.25 * config.dx, geometry["length"] - config.cutoff, 0.5 * config.dx)
+    probes = np.stack([xs, np.full_like(xs, yc)], axis=1)
+    x, u, volume = _fluid(state)
+    values, _ = diagnostics.sph_interpolate(x, u, volume, probes, h=config.h, kernel=config.kernel)
+    return xs, np.nan_to_num(values[:, 0]), x_rear
+
+
+def wake_void_fraction(state, geometry, config) -> float:
+    """Fraction of probe points behind the cylinder whose Shepard sum is below 1/2."""
+    (xc, yc), r = geometry["center"], geometry["radius"]
+    gx = np.arange(xc + r + 0.5 * config.dx, xc + r + 3.0, config.dx)
+    gy = np.arange(yc - 1.0, yc + 1.0, config.dx) + 0.5 * config.dx
+    probes = np.stack(np.meshgrid(gx, gy, indexing="ij"), -1).reshape(-1, 2)
+    probes = probes[np.hypot(probes[:, 0] - xc, probes[:, 1] - yc) > r + config.dx]
+    x, u, volume = _fluid(state)
+    _, shepard = diagnostics.sph_interpolate(x, u, volume, probes, h=config.h, kernel=config.kernel)
+    return float(np.mean(shepard < VOID_SHEPARD))

@@ -1,0 +1,120 @@
+"""Cylinder in a circulating channel: buffers, slot recycling, forces (fast CPU checks)."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import driver, scenes
+from jaxsph.boundaries import ChannelBuffers
+from jaxsph.integrate import buffer_transitions, rollout
+from jaxsph.state import Kind, Params, State, Status
+
+SMALL = {"resolution": 6, "upstream": 2.0, "downstream": 3.0, "width": 4.0, "re": 5.0}
+
+
+@pytest.fixture(scope="module")
+def small():
+    return scenes.build("cylinder", {**SMALL, "t_end": 3.0, "ramp_time": 0.5})
+
+
+def run_steps(scene, params, n):
+    return jax.jit(lambda s, p: rollout(scene.config, s, p, n))(scene.state, params)
+
+
+def test_force_on_cylinder_in_still_fluid_is_zero(small):
+    still = eqx.tree_at(lambda p: p.inflow_speed, small.params, jnp.asarray(0.0))
+    final, diags, _ = run_steps(small, still, 5)
+    assert int(final.status) == 0
+    force = np.abs(np.asarray(diags.force_pressure)) + np.abs(np.asarray(diags.force_viscous))
+    assert force.max() < 1e-10
+    assert float(jnp.max(jnp.abs(final.velocity))) < 1e-10
+
+
+def test_circulating_channel_keeps_its_budget_and_books_no_slot_twice(small):
+    result = driver.simulate(small)
+    final, history = result.final, result.history
+    n0 = int(np.sum(np.asarray(small.state.kind) == Kind.FLUID))
+    n_fluid = history["n_fluid"]
+    print(f"fluid particles: initial {n0}, min {n_fluid.min()}, max {n_fluid.max()}")
+    # uniform inflow moves whole lattice columns across the buffer edges at once, so the count
+    # steps by up to one column (1/cols of the budget: 0.8 % in the default channel)
+    column = round(SMALL["width"] * SMALL["resolution"])
+    assert np.all(np.abs(n_fluid - n0) <= column)
+    kind = np.asarray(final.kind)
+    # the inflow buffer stays full: every crossing spawned exactly one replacement
+    assert np.sum(kind == Kind.INFLOW) == np.sum(np.asarray(small.state.kind) == Kind.INFLOW)
+    # particles flowed through: slots were freed and reused
+    x0 = np.asarray(small.state.position)
+    moved_in = (kind == Kind.INFLOW) & (np.abs(np.asarray(final.position)[:, 0] - x0[:, 0]) > 1)
+    assert moved_in.any()
+    # no two live particles share a place (a double-booked slot would)
+    active = kind != Kind.INACTIVE
+    x = np.asarray(final.position)[active]
+    d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1) + np.eye(len(x))
+    assert d.min() > 0.2 * small.config.dx
+    assert int(final.status) == 0
+
+
+def test_buffer_transitions_recycle_each_free_slot_once():
+    buffers = ChannelBuffers(
+        inflow_start=-1.0,
+        inflow_end=0.0,
+        outflow_start=5.0,
+        outflow_end=6.0,
+        y_lower=0.0,
+        y_upper=1.0,
+    )
+    kinds = [
+        Kind.INFLOW,
+        Kind.INFLOW,
+        Kind.INFLOW,
+        Kind.OUTFLOW,
+        Kind.INACTIVE,
+        Kind.FLUID,
+        Kind.OUTFLOW,
+    ]
+    x = [[0.1, 0.2], [-0.5, 0.3], [0.2, 0.7], [6.5, 0.5], [0.0, 0.0], [5.2, 0.1], [5.5, 0.4]]
+    n = len(kinds)
+    state = State(
+        position=jnp.asarray(x),
+        velocity=jnp.zeros((n, 2)),
+        pressure=jnp.arange(n) * 1.0,
+        density=jnp.ones(n),
+        mass=jnp.ones(n),
+        kind=jnp.asarray(kinds, dtype=jnp.int32),
+        time=jnp.asarray(1.0),
+        step=jnp.asarray(0),
+        status=jnp.asarray(0),
+    )
+    params = Params.create(viscosity=0.1, dt=0.01, inflow_speed=1.0)
+    out = buffer_transitions(buffers, state, params)
+    kind = np.asarray(out.kind)
+    # particles 0 and 2 crossed into the fluid; slots 3 (freed outflow) and 4 (inactive) take
+    # their replacements, one buffer length upstream, in order
+    assert kind.tolist() == [
+        Kind.FLUID,
+        Kind.INFLOW,
+        Kind.FLUID,
+        Kind.INFLOW,
+        Kind.INFLOW,
+        Kind.OUTFLOW,
+        Kind.OUTFLOW,
+    ]
+    np.testing.assert_allclose(out.position[3], [-0.9, 0.2])
+    np.testing.assert_allclose(out.position[4], [-0.8, 0.7])
+    np.testing.assert_allclose(out.velocity[3], [1.0, 0.0])
+    assert int(out.status) == 0
+    # three crossings but only two free slots: capacity overflow is reported
+    crowded = eqx.tree_at(lambda s: s.position, state, state.position.at[1, 0].set(0.05))
+    assert int(buffer_transitions(buffers, crowded, params).status) & Status.CAPACITY_OVERFLOW
+
+
+def test_low_reynolds_flow_is_steady_and_symmetric():
+    scene = scenes.build("cylinder", {**SMALL, "t_end": 6.0, "ramp_time": 1.0})
+    m = driver.simulate(scene).summary["metrics"]
+    print("cylinder Re 5, D/dx 6:", {k: m[k] for k in ("cd_mean", "cl_mean", "cl_amplitude")})
+    assert m["regime"] == "steady"
+    assert abs(m["cl_mean"]) < 0.01 * m["cd_mean"]
+    assert m["cd_mean"] > 0
