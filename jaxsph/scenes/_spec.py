@@ -229,6 +229,28 @@ def steps_for(t_end: float, dt_max: float) -> tuple[int, float]:
     return n, t_end / n
 
 
+def scene_params(
+    values: dict, config: Config, *, viscosity: float, u_ref: float, **extra
+) -> tuple[Params, int, dict]:
+    """Params from the shared numerical parameters, with dt set from the time-step limits.
+
+    Returns (params, number of steps to t_end, the dt limits); ``extra`` goes to
+    ``Params.create`` (body force, inflow speed).
+    """
+    dt_max, limits = time_step(values, h=config.h, u_ref=u_ref, viscosity=viscosity)
+    n_steps, dt = steps_for(values["t_end"], dt_max)
+    params = Params.create(
+        viscosity=viscosity,
+        dt=dt,
+        alpha=values["alpha"],
+        shift_coefficient=values["shift_coefficient"],
+        gradient_blend=values["gradient_blend"],
+        dtype=config.dtype,
+        **extra,
+    )
+    return params, n_steps, limits
+
+
 def checked_capacity(values: dict, n_particles: int) -> int:
     cap = values["capacity"]
     if cap == 0:

@@ -21,11 +21,10 @@ from jaxsph.scenes._spec import (
     checked_capacity,
     lattice,
     make_config,
-    steps_for,
+    scene_params,
     support_radius,
-    time_step,
 )
-from jaxsph.state import Kind, Params
+from jaxsph.state import Kind
 
 
 def build(values: dict) -> Scene:
@@ -51,19 +50,10 @@ def build(values: dict) -> Scene:
         solids=(BoxExterior(lower=(0.0, 0.0), upper=(1.0, 1.0)),),
     )
     viscosity = 1.0 / re
-    dt_max, limits = time_step(values, h=config.h, u_ref=1.0, viscosity=viscosity)
-    n_steps, dt = steps_for(values["t_end"], dt_max)
     state = initial_state(
         config, position=position, velocity=velocity, kind=kind, mass=lattice_mass(config, 1.0)
     )
-    params = Params.create(
-        viscosity=viscosity,
-        dt=dt,
-        alpha=values["alpha"],
-        shift_coefficient=values["shift_coefficient"],
-        gradient_blend=values["gradient_blend"],
-        dtype=config.dtype,
-    )
+    params, n_steps, limits = scene_params(values, config, viscosity=viscosity, u_ref=1.0)
     score = functools.partial(metrics, h=config.h, kernel=config.kernel)
     return Scene("lid-driven-cavity", values, config, params, state, n_steps, limits, score)
 

@@ -32,11 +32,10 @@ from jaxsph.scenes._spec import (
     checked_capacity,
     make_config,
     numerics_parameters,
-    steps_for,
+    scene_params,
     support_radius,
-    time_step,
 )
-from jaxsph.state import Kind, Params
+from jaxsph.state import Kind
 
 SIDES = ("free_slip", "no_slip", "periodic")
 VOID_SHEPARD = 0.5
@@ -157,8 +156,6 @@ def build(values: dict) -> Scene:
     )
     viscosity = 1.0 / values["re"]
     peak = 1.5 if values["inflow_profile"] == "parabolic" else 1.0
-    dt_max, limits = time_step(values, h=config.h, u_ref=SPEED_FACTOR * peak, viscosity=viscosity)
-    n_steps, dt = steps_for(values["t_end"], dt_max)
     state = initial_state(
         config,
         position=position,
@@ -166,14 +163,8 @@ def build(values: dict) -> Scene:
         kind=kinds,
         mass=lattice_mass(config, 1.0),
     )
-    params = Params.create(
-        viscosity=viscosity,
-        dt=dt,
-        alpha=values["alpha"],
-        shift_coefficient=values["shift_coefficient"],
-        gradient_blend=values["gradient_blend"],
-        inflow_speed=1.0,
-        dtype=config.dtype,
+    params, n_steps, limits = scene_params(
+        values, config, viscosity=viscosity, u_ref=SPEED_FACTOR * peak, inflow_speed=1.0
     )
     geometry = {"center": center, "radius": radius, "length": length, "width": width}
     score = functools.partial(metrics, geometry=geometry, config=config, values=values)

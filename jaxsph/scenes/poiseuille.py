@@ -20,11 +20,10 @@ from jaxsph.scenes._spec import (
     checked_capacity,
     lattice,
     make_config,
-    steps_for,
+    scene_params,
     support_radius,
-    time_step,
 )
-from jaxsph.state import Kind, Params
+from jaxsph.state import Kind
 
 
 def build(values: dict) -> Scene:
@@ -54,8 +53,6 @@ def build(values: dict) -> Scene:
     )
     viscosity = 1.0 / re
     force = 8.0 * viscosity
-    dt_max, limits = time_step(values, h=config.h, u_ref=1.0, viscosity=viscosity)
-    n_steps, dt = steps_for(values["t_end"], dt_max)
     state = initial_state(
         config,
         position=position,
@@ -63,14 +60,8 @@ def build(values: dict) -> Scene:
         kind=kind,
         mass=lattice_mass(config, 1.0),
     )
-    params = Params.create(
-        viscosity=viscosity,
-        dt=dt,
-        alpha=values["alpha"],
-        shift_coefficient=values["shift_coefficient"],
-        gradient_blend=values["gradient_blend"],
-        body_force=(force, 0.0),
-        dtype=config.dtype,
+    params, n_steps, limits = scene_params(
+        values, config, viscosity=viscosity, u_ref=1.0, body_force=(force, 0.0)
     )
     score = functools.partial(metrics, viscosity=viscosity, force=force)
     return Scene("poiseuille", values, config, params, state, n_steps, limits, score)

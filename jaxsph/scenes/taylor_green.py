@@ -13,10 +13,9 @@ from jaxsph.scenes._spec import (
     checked_capacity,
     lattice,
     make_config,
-    steps_for,
-    time_step,
+    scene_params,
 )
-from jaxsph.state import Kind, Params
+from jaxsph.state import Kind
 
 
 def build(values: dict) -> Scene:
@@ -33,8 +32,6 @@ def build(values: dict) -> Scene:
         periodic=(True, True),
     )
     viscosity = 1.0 / re
-    dt_max, limits = time_step(values, h=config.h, u_ref=1.0, viscosity=viscosity)
-    n_steps, dt = steps_for(values["t_end"], dt_max)
     state = initial_state(
         config,
         position=position,
@@ -43,14 +40,7 @@ def build(values: dict) -> Scene:
         kind=np.full(n, Kind.FLUID),
         mass=lattice_mass(config, 1.0),
     )
-    params = Params.create(
-        viscosity=viscosity,
-        dt=dt,
-        alpha=values["alpha"],
-        shift_coefficient=values["shift_coefficient"],
-        gradient_blend=values["gradient_blend"],
-        dtype=config.dtype,
-    )
+    params, n_steps, limits = scene_params(values, config, viscosity=viscosity, u_ref=1.0)
     score = functools.partial(metrics, re=re)
     return Scene("taylor-green", values, config, params, state, n_steps, limits, score)
 

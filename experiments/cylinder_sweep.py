@@ -1,0 +1,102 @@
+"""Cylinder runs over Re for the seed's Figs. 3 and 4 (issue #3), with reference data.
+
+For each Re and variant (no-slip model, resolution) this runs ``jaxsph run cylinder`` through
+the Python API, appends a row to ``experiments/results/cylinder_sweep.csv`` (every metric of
+summary.json plus the wall time) and plots L/D vs Re against ``wake_length.csv`` and St vs Re
+against Williamson (1988) from the reference CSVs shipped in ``../shared/reference`` (when
+present). Members run one after another; the vmapped sweep is issue #4.
+
+    python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
+    python experiments/cylinder_sweep.py --re 20 40 60 100 --resolution 10 --no-slip proper pseudo
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import pathlib
+import time
+
+import numpy as np
+
+import jaxsph
+
+HERE = pathlib.Path(__file__).parent
+RESULTS = HERE / "results"
+REFERENCE = HERE.parent.parent / "shared" / "reference"
+
+
+def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
+    shedding = re >= 45
+    params = {
+        "re": re,
+        "resolution": resolution,
+        "no_slip": no_slip,
+        "t_end": 120.0 if shedding else 60.0,
+        "average_window": 40.0 if shedding else 10.0,
+        **extra,
+    }
+    start = time.perf_counter()
+    result = jaxsph.run("cylinder", throw=False, **params)
+    row = {"re": re, "resolution": resolution, "no_slip": no_slip, **extra}
+    row.update(result.summary["metrics"])
+    row["status"] = result.summary["status"]
+    row["steps"] = result.summary["steps"]
+    row["particles"] = result.summary["particles"]
+    row["wall_time_s"] = round(time.perf_counter() - start, 1)
+    return row
+
+
+def plot(rows: list[dict], out: pathlib.Path) -> None:
+    from jaxsph import plotting
+
+    plotting.cylinder_validation(rows, REFERENCE, out)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--re", type=float, nargs="+", default=[20, 40, 100])
+    parser.add_argument("--resolution", type=int, nargs="+", default=[10])
+    parser.add_argument("--no-slip", nargs="+", default=["proper"])
+    parser.add_argument("--quick", action="store_true", help="D/dx 6, short channel, short runs")
+    args = parser.parse_args()
+    extra = {}
+    if args.quick:
+        args.resolution = [6]
+        extra = {"upstream": 3.0, "downstream": 6.0, "width": 6.0}
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / ("cylinder_sweep_quick.csv" if args.quick else "cylinder_sweep.csv")
+    rows = []
+    for resolution in args.resolution:
+        for no_slip in args.no_slip:
+            for re in args.re:
+                row = run_one(re, resolution, no_slip, extra)
+                rows.append(row)
+                print(
+                    {
+                        k: row[k]
+                        for k in (
+                            "re",
+                            "resolution",
+                            "no_slip",
+                            "regime",
+                            "cd_mean",
+                            "strouhal",
+                            "wake_length_over_d",
+                            "wall_time_s",
+                        )
+                    },
+                    flush=True,
+                )
+                keys = sorted({k for r in rows for k in r})
+                with path.open("w", newline="") as f:
+                    writer = csv.DictWriter(f, fieldnames=keys)
+                    writer.writeheader()
+                    writer.writerows(rows)
+    plot(rows, path.with_suffix(".png"))
+    print(f"wrote {path} and {path.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    np.seterr(all="ignore")
+    main()

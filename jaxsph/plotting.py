@@ -1,0 +1,54 @@
+"""Figures (the only module that imports matplotlib)."""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+
+import numpy as np
+
+
+def _read_csv(path: pathlib.Path) -> list[dict]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.Path) -> None:
+    """Two panels: L/D vs Re (seed Fig. 3) and St vs Re (seed Fig. 4), with reference data.
+
+    ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal);
+    ``reference`` is the folder with wake_length.csv and strouhal_williamson.csv (skipped when
+    missing).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_l, ax_s) = plt.subplots(1, 2, figsize=(10, 4))
+    wake_ref = reference / "wake_length.csv"
+    if wake_ref.exists():
+        for r in _read_csv(wake_ref):
+            ax_l.plot(float(r["Re"]), float(r["L_over_D"]), "k^", ms=5, alpha=0.6)
+    st_ref = reference / "strouhal_williamson.csv"
+    if st_ref.exists():
+        re_w = np.linspace(50, 180, 100)
+        ax_s.plot(re_w, -3.3265 / re_w + 0.1816 + 1.6e-4 * re_w, "k-", label="Williamson 1988")
+    variants = sorted({(r["resolution"], r["no_slip"]) for r in rows})
+    for resolution, no_slip in variants:
+        sel = [r for r in rows if (r["resolution"], r["no_slip"]) == (resolution, no_slip)]
+        label = f"D/dx={resolution}, {no_slip}"
+        steady = [(r["re"], r["wake_length_over_d"]) for r in sel if r["wake_length_over_d"]]
+        shed = [(r["re"], r["strouhal"]) for r in sel if r["strouhal"]]
+        if steady:
+            ax_l.plot(*zip(*steady, strict=True), "o-", label=label)
+        if shed:
+            ax_s.plot(*zip(*shed, strict=True), "o-", label=label)
+    ax_l.set(xlabel="Re", ylabel="L / D", title="twin-vortex length")
+    ax_s.set(xlabel="Re", ylabel="St", title="Strouhal number")
+    for ax in (ax_l, ax_s):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
