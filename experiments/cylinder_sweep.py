@@ -7,7 +7,7 @@ against Williamson (1988) from the reference CSVs shipped in ``../shared/referen
 present). Members run one after another; the vmapped sweep is issue #4.
 
     python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
-    python experiments/cylinder_sweep.py --re 20 40 60 100 --resolution 10 --no-slip proper pseudo
+    python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 5 up, 12 down, 10 wide
 """
 
 from __future__ import annotations
@@ -58,9 +58,14 @@ def main() -> None:
     parser.add_argument("--re", type=float, nargs="+", default=[20, 40, 100])
     parser.add_argument("--resolution", type=int, nargs="+", default=[10])
     parser.add_argument("--no-slip", nargs="+", default=["proper"])
+    parser.add_argument("--upstream", type=float, default=5.0)
+    parser.add_argument("--downstream", type=float, default=12.0)
+    parser.add_argument(
+        "--width", type=float, default=10.0, help="channel width (blockage 1/width)"
+    )
     parser.add_argument("--quick", action="store_true", help="D/dx 6, short channel, short runs")
     args = parser.parse_args()
-    extra = {}
+    extra = {"upstream": args.upstream, "downstream": args.downstream, "width": args.width}
     if args.quick:
         args.resolution = [6]
         extra = {"upstream": 3.0, "downstream": 6.0, "width": 6.0}

@@ -148,14 +148,15 @@ def extrapolate_wall_pressure(
     pressure: Float[Array, " n"],
     density: Float[Array, " n"],
     is_fluid,
-    is_wall,
+    targets,
     body_force: Float[Array, " 2"] | None,
 ) -> Float[Array, " n"]:
-    """Wall pressure from the fluid around it (Adami et al. 2012, Eq. 27, walls at rest):
+    """Pressure of the ``targets`` (walls, inflow buffer) extrapolated from the fluid around
+    them (Adami et al. 2012, Eq. 27, walls at rest):
 
     p_w = (sum_f p_f W_wf + f . sum_f rho_f r_wf W_wf) / sum_f W_wf,   r_wf = x_w - x_f.
 
-    Fluid pressures are returned unchanged; walls without fluid neighbours get 0.
+    Other pressures are returned unchanged; targets without fluid neighbours get 0.
     """
     w = pairs.w * pairs.gather(is_fluid)
     total = jnp.sum(w * pairs.gather(pressure), axis=1)
@@ -165,7 +166,7 @@ def extrapolate_wall_pressure(
     norm = jnp.sum(w, axis=1)
     safe = jnp.where(norm > 0, norm, 1.0)
     wall_p = jnp.where(norm > 0, total / safe, 0.0)
-    return jnp.where(is_wall, wall_p, pressure)
+    return jnp.where(targets, wall_p, pressure)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -113,6 +113,30 @@ def body_force(state: State, terms, body_j):
     return -jnp.sum(jnp.where(state.is_fluid[:, None], state.mass[:, None] * per_particle, 0), 0)
 
 
+def shift_particles(config: Config, state: State, pairs, params: Params) -> State:
+    """Xu et al. (2009) shifting of fluid particles with the Taylor correction of u and p."""
+    fluid = state.is_fluid
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, params)
+    correction = operators.correction_matrix(pairs, volume)
+    speed = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
+    shift = shifting.shifting_displacement(
+        pairs, fluid, speed, params.dt, params.shift_coefficient, config.dx
+    )
+    velocity, p = shifting.taylor_correct(
+        pairs, correction, volume, shift, state.velocity, state.pressure
+    )
+    return eqx.tree_at(
+        lambda s: (s.position, s.velocity, s.pressure),
+        state,
+        (
+            wrap_periodic(config, state.position + shift),
+            jnp.where(fluid[:, None], velocity, state.velocity),
+            jnp.where(fluid, p, state.pressure),
+        ),
+    )
+
+
 def make_step(config: Config):
     """Build the ISPH step for a static configuration."""
     buffers = config.buffers
@@ -133,23 +157,7 @@ def make_step(config: Config):
         pairs = operators.pair_geometry(config, state.position, nbrs)
 
         if config.shifting:
-            rho = operators.summation_density(config, pairs, state.mass, active)
-            volume, _ = particle_volume(config, state, rho, params)
-            correction = operators.correction_matrix(pairs, volume)
-            speed = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
-            shift = shifting.shifting_displacement(
-                pairs, fluid, speed, dt, params.shift_coefficient, config.dx
-            )
-            velocity, p_old = shifting.taylor_correct(
-                pairs, correction, volume, shift, state.velocity, state.pressure
-            )
-            velocity = jnp.where(fluid[:, None], velocity, state.velocity)
-            p_old = jnp.where(fluid, p_old, state.pressure)
-            state = eqx.tree_at(
-                lambda s: (s.position, s.velocity, s.pressure),
-                state,
-                (wrap_periodic(config, state.position + shift), velocity, p_old),
-            )
+            state = shift_particles(config, state, pairs, params)
             pairs = operators.pair_geometry(config, state.position, nbrs)
 
         rho = operators.summation_density(config, pairs, state.mass, active)
@@ -188,6 +196,7 @@ def make_step(config: Config):
             maxiter=config.cg_maxiter,
             fixed=outflow,
         )
+        # walls and the inflow buffer take the pressure extrapolated from the fluid (Neumann)
         neumann = state.is_wall if buffers is None else state.is_wall | (state.kind == Kind.INFLOW)
         if config.has_walls or buffers is not None:
             force = params.body_force if config.body_force else None

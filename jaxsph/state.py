@@ -112,7 +112,7 @@ class Config:
     h_over_dx: float = 1.3
     kernel: AbstractKernel = WendlandC2()
     max_neighbors: int = 32
-    cell_capacity: int = 16
+    cell_capacity: int = 12
     gradient_model: str = "corrected"
     laplacian_renormalised: bool = True
     solids: tuple[AbstractSolid, ...] = ()

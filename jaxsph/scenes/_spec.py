@@ -148,7 +148,7 @@ def numerics_parameters(
         ),
         Parameter("cg_maxiter", 1000, "PPE iteration budget", int, 1, 100_000),
         Parameter("max_neighbors", 32, "neighbour slots per particle", int, 4, 512),
-        Parameter("cell_capacity", 16, "particle slots per cell of the cell list", int, 2, 512),
+        Parameter("cell_capacity", 12, "particle slots per cell of the cell list", int, 2, 512),
         Parameter(
             "capacity", 0, "particle slots (0 = exactly the particles needed)", int, 0, 10_000_000
         ),

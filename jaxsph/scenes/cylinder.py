@@ -81,7 +81,7 @@ def parameters() -> tuple[Parameter, ...]:
             low_open=True,
         ),
         Parameter(
-            "force_filter", 0.5, "running-mean width applied to Cd, Cl [D/U]", float, 0.0, 100.0
+            "force_filter", 1.0, "running-mean width applied to Cd, Cl [D/U]", float, 0.0, 100.0
         ),
     )
 
