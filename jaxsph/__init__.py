@@ -36,12 +36,29 @@ from jaxsph.scenes import ParameterError  # noqa: E402
 from jaxsph.state import Config, Kind, Params, State, Status  # noqa: E402
 
 
-def run(scene: str, *, out_dir=None, progress: bool = False, throw: bool = True, **params):
+def run(
+    scene: str,
+    *,
+    out_dir=None,
+    progress: bool = False,
+    throw: bool = True,
+    checkpoint_every: int = 0,
+    resume: bool = False,
+    **params,
+):
     """Build ``scene`` with ``params`` (the names of ``jaxsph run --set``) and run it.
 
-    Returns a ``RunResult`` (final state, history, summary); see ``simulate``.
+    Returns a ``RunResult`` (final state, history, summary); see ``simulate`` (also for
+    ``checkpoint_every`` and ``resume``).
     """
-    return simulate(scenes.build(scene, params), out_dir=out_dir, progress=progress, throw=throw)
+    return simulate(
+        scenes.build(scene, params),
+        out_dir=out_dir,
+        progress=progress,
+        throw=throw,
+        checkpoint_every=checkpoint_every,
+        resume=resume,
+    )
 
 
 __all__ = [

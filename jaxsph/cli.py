@@ -1,4 +1,6 @@
-"""Command-line interface: ``jaxsph run SCENE --set k=v ... --out DIR`` and ``jaxsph scenes``.
+"""Command-line interface: ``jaxsph run SCENE --set k=v ... --out DIR``, ``jaxsph scenes``,
+``jaxsph grad SCENE --of OUTPUT --wrt PARAM,... [--fd-check]`` and
+``jaxsph sweep SCENE --vary PARAM=v1,v2,...``.
 
 Errors in the input are one line on stderr naming the parameter and its allowed range, with
 exit code 2 and no traceback; a run that stops unhealthy prints its diagnostic and exits 3
@@ -10,6 +12,8 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import warnings
+from pathlib import Path
 
 from jaxsph import scenes
 from jaxsph.scenes import ParameterError
@@ -39,19 +43,132 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_run(args) -> int:
+    from jaxsph.checkpoint import CheckpointWarning
     from jaxsph.driver import SimulationError, simulate
 
+    every = args.checkpoint_every
+    if not (every.isascii() and every.isdigit()):
+        raise ParameterError(f"--checkpoint-every must be an integer >= 0 (0: off); got {every!r}")
+    if args.resume and args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+        raise ParameterError(
+            f"--out {args.out!r} and --resume {args.resume!r} name different folders; "
+            "--resume DIR continues the run in DIR"
+        )
     scene = scenes.build(args.scene, parse_assignments(args.set))
-    out = args.out or f"runs/{args.scene}"
+    out = args.resume or args.out or f"runs/{args.scene}"
     try:
-        result = simulate(scene, out_dir=out, progress=not args.quiet, throw=True)
+        with warnings.catch_warnings():
+            # checkpoint warnings (a corrupt file skipped on resume) are one line on stderr
+            warnings.simplefilter("always", CheckpointWarning)
+            warnings.showwarning = lambda message, *_: print(
+                f"jaxsph: warning: {message}", file=sys.stderr
+            )
+            result = simulate(
+                scene,
+                out_dir=out,
+                progress=not args.quiet,
+                throw=True,
+                checkpoint_every=int(every),
+                resume=args.resume is not None,
+            )
     except SimulationError as err:
         print(f"jaxsph: {err}", file=sys.stderr)
         print(f"jaxsph: output so far is in {out}", file=sys.stderr)
         return EXIT_UNHEALTHY
     summary = result.summary
-    print(json.dumps({"out": out, "status": summary["status"], "metrics": summary["metrics"]}))
+    report = {"out": out, "status": summary["status"], "metrics": summary["metrics"]}
+    if result.resumed_from_step is not None:
+        report["resumed_from_step"] = result.resumed_from_step
+    print(json.dumps(report))
     return 0
+
+
+def cmd_grad(args) -> int:
+    import pathlib
+    import time
+
+    from jaxsph import io, sensitivity
+    from jaxsph.state import describe_status
+
+    scene = scenes.build(args.scene, parse_assignments(args.set))
+    wrt = [w.strip() for w in args.wrt.split(",") if w.strip()]
+    if not wrt:
+        raise ParameterError("--wrt expects PARAM[,PARAM...]")
+    if not 0 < args.fd_step < 1:
+        raise ParameterError(f"--fd-step must be in (0, 1); got {args.fd_step}")
+    sensitivity.check_parameters(scene, wrt)
+    sensitivity.check_output(scene, args.of)
+    start = time.perf_counter()
+    result = sensitivity.gradient(
+        scene,
+        args.of,
+        wrt,
+        fd_check=args.fd_check,
+        fd_step=args.fd_step,
+        checkpoint=args.checkpoint,
+    )
+    status = result.pop("status")
+    result["status"] = "ok" if status == 0 else "; ".join(describe_status(status))
+    result.update(scene=scene.name, params=scene.values, steps=scene.n_steps)
+    result["wall_time_s"] = time.perf_counter() - start
+    out = pathlib.Path(args.out or f"runs/{args.scene}-grad")
+    out.mkdir(parents=True, exist_ok=True)
+    io.write_json_atomic(out / "gradient.json", result)
+    print(json.dumps({"out": str(out), "value": result["value"], "wrt": result["wrt"]}))
+    if status:
+        print(f"jaxsph: the run stopped unhealthy: {result['status']}", file=sys.stderr)
+        return EXIT_UNHEALTHY
+    return 0
+
+
+def parse_vary(items: list[str]) -> dict[str, list[str]]:
+    """``["re=50,100", "alpha=0,0.1"]`` -> ``{"re": ["50", "100"], "alpha": ["0", "0.1"]}``."""
+    out = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        listed = [v.strip() for v in values.split(",") if v.strip()]
+        if not sep or not key.strip() or not listed:
+            raise ParameterError(f"--vary expects PARAM=v1,v2,...; got {item!r}")
+        out[key.strip()] = listed
+    return out
+
+
+def cmd_sweep(args) -> int:
+    import csv
+    import pathlib
+
+    from jaxsph import io, plotting, sweep
+
+    result = sweep.sweep(
+        args.scene,
+        parse_vary(args.vary),
+        parse_assignments(args.set),
+        devices=args.devices,
+        progress=not args.quiet,
+    )
+    out = pathlib.Path(args.out or f"runs/{args.scene}-sweep")
+    out.mkdir(parents=True, exist_ok=True)
+    keys = list(dict.fromkeys(k for row in result.rows for k in row))
+    with (out / "sweep.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(result.rows)
+    io.write_json_atomic(
+        out / "sweep.json",
+        {
+            "scene": args.scene,
+            "varied": result.varied,
+            "members": len(result.rows),
+            "compiled_programs": result.groups,
+            "devices": result.devices,
+            "compile_time_s": result.compile_time_s,
+            "run_time_s": result.run_time_s,
+        },
+    )
+    plotting.sweep_plot(result.rows, result.varied, out / "sweep.png")
+    failed = sum(row["status"] != "ok" for row in result.rows)
+    print(json.dumps({"out": str(out), "members": len(result.rows), "failed": failed}))
+    return EXIT_UNHEALTHY if failed else 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,9 +185,47 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--out", help="output folder (default runs/SCENE)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--checkpoint-every",
+        default="0",
+        metavar="N",
+        help="write a checkpoint to OUT/checkpoints at the first chunk end at or past every N "
+        "steps, and at the end (default 0: off)",
+    )
+    run.add_argument(
+        "--resume",
+        metavar="DIR",
+        help="continue the run in DIR from its newest intact checkpoint (same SCENE and --set "
+        "values; --out defaults to DIR)",
+    )
     run.set_defaults(func=cmd_run)
     lst = sub.add_parser("scenes", help="list scenes and their parameters")
     lst.set_defaults(func=cmd_scenes)
+    grad = sub.add_parser("grad", help="gradient of an output by autodiff, with an FD check")
+    grad.add_argument("scene", help="scene name (see `jaxsph scenes`)")
+    grad.add_argument("--of", required=True, help="output, e.g. kinetic_energy_decay, cd_mean")
+    grad.add_argument("--wrt", required=True, help="PARAM[,PARAM...], e.g. re,alpha")
+    grad.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    grad.add_argument("--fd-check", action="store_true", help="compare with central FD")
+    grad.add_argument("--fd-step", type=float, default=1e-4, help="relative FD step")
+    grad.add_argument(
+        "--checkpoint",
+        default="nested",
+        choices=("nested", "step", "none"),
+        help="reverse-mode checkpointing (nested: O(sqrt n) memory)",
+    )
+    grad.add_argument("--out", help="output folder (default runs/SCENE-grad)")
+    grad.set_defaults(func=cmd_grad)
+    swp = sub.add_parser("sweep", help="vmapped parameter sweep: sweep.csv and a plot")
+    swp.add_argument("scene", help="scene name (see `jaxsph scenes`)")
+    swp.add_argument(
+        "--vary", action="append", default=[], metavar="PARAM=v1,v2,...", help="repeatable"
+    )
+    swp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    swp.add_argument("--devices", type=int, help="devices to shard the batch over (default all)")
+    swp.add_argument("--out", help="output folder (default runs/SCENE-sweep)")
+    swp.add_argument("--quiet", action="store_true", help="no progress bar")
+    swp.set_defaults(func=cmd_sweep)
     return parser
 
 

@@ -159,7 +159,7 @@ def signal_stats(
 
     Returns:
         ``{"mean": <x>, "rms": sqrt(<(x - <x>)^2>), "amplitude": (max x - min x) / 2}`` as
-        Python floats, in the units of ``signal``.
+        0-d arrays (differentiable with respect to ``signal``), in the units of ``signal``.
     """
     inside, tau, weight = _window(time, window)
     x = jnp.asarray(signal)
@@ -167,7 +167,21 @@ def signal_stats(
     var = jnp.sum(weight * jnp.where(inside, x - mean, 0.0) ** 2) / tau[-1]
     high = jnp.max(jnp.where(inside, x, -jnp.inf))
     low = jnp.min(jnp.where(inside, x, jnp.inf))
-    return {"mean": float(mean), "rms": float(jnp.sqrt(var)), "amplitude": float(high - low) / 2}
+    return {"mean": mean, "rms": jnp.sqrt(var), "amplitude": (high - low) / 2}
+
+
+def running_mean(signal: Float[ArrayLike, " n"], *, half: int) -> Float[Array, " n"]:
+    """Centred running mean over ``2 half + 1`` samples; the edges average the samples there.
+
+    A running mean of width w scales an oscillation of frequency f by sin(pi f w) / (pi f w).
+    """
+    x = jnp.asarray(signal)
+    if half <= 0 or x.shape[0] < 2:
+        return x
+    csum = jnp.concatenate([jnp.zeros(1, x.dtype), jnp.cumsum(x)])
+    idx = jnp.arange(x.shape[0])
+    lo, hi = jnp.maximum(idx - half, 0), jnp.minimum(idx + half + 1, x.shape[0])
+    return (csum[hi] - csum[lo]) / (hi - lo)
 
 
 def recirculation_length(

@@ -10,6 +10,13 @@ A run that goes unhealthy stops at the end of the chunk in which it failed (the 
 freezes the state at the failing step), writes what it has (summary with the diagnostic, the
 history up to the failure, a snapshot of the failing state) and raises ``SimulationError``
 with what happened, when and where (``throw=False`` returns the result instead).
+
+With ``checkpoint_every=N`` the driver also writes a full checkpoint (``jaxsph.checkpoint``) to
+``out_dir/checkpoints`` at the end of the first chunk that ends at or past each multiple of N
+steps (chunks are the unit of work, so N is rounded up to a chunk end) and at the end of the
+run. ``resume=True`` continues from the newest intact checkpoint: the chunk plan depends only
+on the scene's parameters, so the resumed run takes the same compiled chunks from the same
+states as an uninterrupted one and ends bit-identical to it, history and snapshots included.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import boundaries, io
+from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
 from jaxsph.integrate import rollout
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import Scene
@@ -43,12 +51,17 @@ class SimulationError(RuntimeError):
 
 @dataclasses.dataclass
 class RunResult:
-    """Outcome of ``simulate``: final state, per-step history, and the summary dict."""
+    """Outcome of ``simulate``: final state, per-step history, and the summary dict.
+
+    ``resumed_from_step`` is the step of the checkpoint a resumed run continued from (None: the
+    run started from step 0).
+    """
 
     scene: Scene
     final: State
     history: dict[str, np.ndarray]
     summary: dict
+    resumed_from_step: int | None = None
 
 
 _COMPILED: dict = {}
@@ -80,12 +93,20 @@ def chunk_plan(n_steps: int, snapshots: int) -> tuple[int, int, int]:
     return n_chunks, length, every
 
 
+def checkpoint_due(chunk: int, length: int, every: int) -> bool:
+    """Whether chunk ``chunk`` (steps ``chunk * length`` to ``(chunk + 1) * length``) ends at or
+    past a multiple of ``every`` steps that the previous chunk end had not reached."""
+    return every > 0 and (chunk * length) // every < ((chunk + 1) * length) // every
+
+
 def simulate(
     scene: Scene,
     *,
     out_dir: str | pathlib.Path | None = None,
     progress: bool = False,
     throw: bool = True,
+    checkpoint_every: int = 0,
+    resume: bool = False,
 ) -> RunResult:
     """Run ``scene`` to its end time.
 
@@ -94,30 +115,59 @@ def simulate(
         out_dir: where to write summary.json, history.h5 and snapshots (None: write nothing).
         progress: show a progress bar with ETA on stderr.
         throw: raise ``SimulationError`` when the run stops unhealthy.
+        checkpoint_every: write a checkpoint to ``out_dir/checkpoints`` at the first chunk end
+            at or past every multiple of this many steps, and at the end of the run (0: off).
+            The newest two are kept. An unhealthy state is never checkpointed.
+        resume: continue from the newest intact checkpoint in ``out_dir/checkpoints`` (a
+            corrupt one is skipped with a ``CheckpointWarning``; with none, start from step 0).
 
     Returns:
         ``RunResult`` with the final state, the history and the summary.
+
+    Raises:
+        ValueError: if ``checkpoint_every < 0``, or checkpoints are asked for without
+            ``out_dir``.
+        ParameterError: if the checkpoint to resume from belongs to another scene, other
+            parameters or another chunk plan.
     """
+    if checkpoint_every < 0:
+        raise ValueError(f"checkpoint_every must be an integer >= 0; got {checkpoint_every!r}")
+    if out_dir is None and (checkpoint_every or resume):
+        raise ValueError("checkpoint_every and resume need an out_dir")
     out = None if out_dir is None else pathlib.Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     n_chunks, length, every = chunk_plan(scene.n_steps, scene.values.get("snapshots", 0))
+    start = None
+    if resume:
+        start = find_checkpoint(
+            out / "checkpoints",
+            scene=scene.name,
+            params=scene.values,
+            chunk_length=length,
+            n_steps=scene.n_steps,
+        )
     t0 = time.perf_counter()
-    state = scene.state
-    compiled = _compiled_chunk(scene, length, state)
+    compiled = _compiled_chunk(scene, length, scene.state)
     compile_s = time.perf_counter() - t0
 
     snapshots: list[tuple[pathlib.Path, float, int]] = []
-    if out is not None and every:
-        snapshots.append(_snapshot(out, 0, state))
     records: list[dict[str, np.ndarray]] = []
-    bar = ProgressBar(scene.n_steps, label=scene.name, enabled=progress)
+    if start is None:
+        state, first_chunk = scene.state, 0
+        if out is not None and every:
+            snapshots.append(_snapshot(out, 0, state))
+    else:
+        state, first_chunk = start.state, start.chunk
+        snapshots = [(out / path, t, n) for path, t, n in start.snapshots]
+        records.append(start.history)
+    bar = ProgressBar(scene.n_steps, label=scene.name, enabled=progress, initial=int(state.step))
     stop = jnp.asarray(scene.n_steps, dtype=jnp.int32)
     run_start = time.perf_counter()
-    for chunk in range(n_chunks):
+    for chunk in range(first_chunk, n_chunks):
         state, diags, taken = compiled(state, scene.params, stop)
         taken = np.asarray(taken)
-        records.append({k: v[taken] for k, v in _diag_dict(diags).items()})
+        records.append({k: v[taken] for k, v in history_dict(diags).items()})
         status = int(state.status)
         bar.update(
             int(state.step),
@@ -130,9 +180,21 @@ def simulate(
             _write_series(out, snapshots, records, scene.config.precision)
         if status:
             break
+        if checkpoint_every and (last or checkpoint_due(chunk, length, checkpoint_every)):
+            checkpoint = Checkpoint(
+                scene=scene.name,
+                params=scene.values,
+                chunk=chunk + 1,
+                chunk_length=length,
+                n_steps=scene.n_steps,
+                state=state,
+                history=_concatenate(records),
+                snapshots=tuple((p.relative_to(out).as_posix(), t, n) for p, t, n in snapshots),
+            )
+            write_checkpoint(out / "checkpoints", checkpoint)
     bar.close()
     run_s = time.perf_counter() - run_start
-    history = {k: np.concatenate([r[k] for r in records]) for k in records[0]}
+    history = _concatenate(records)
 
     status = int(state.status)
     message = "ok" if status == 0 else failure_message(scene.config, state, history)
@@ -155,13 +217,19 @@ def simulate(
         "density_error_max": float(history["density_error"].max(initial=0)),
         "device": str(jax.devices()[0]),
         "jax_version": jax.__version__,
-        "metrics": {k: _plain(v) for k, v in metrics.items()},
+        "metrics": {k: plain_value(v) for k, v in metrics.items()},
     }
     if out is not None:
         if not every:
             _write_series(out, [], records, scene.config.precision)
         io.write_json_atomic(out / "summary.json", summary)
-    result = RunResult(scene=scene, final=state, history=history, summary=summary)
+    result = RunResult(
+        scene=scene,
+        final=state,
+        history=history,
+        summary=summary,
+        resumed_from_step=None if start is None else start.step,
+    )
     if status and throw:
         raise SimulationError(message, result)
     return result
@@ -204,7 +272,7 @@ def _offending_particle(config: Config, state: State, status: int) -> str:
     )
 
 
-def _diag_dict(diags) -> dict[str, np.ndarray]:
+def history_dict(diags) -> dict[str, np.ndarray]:
     """Per-step diagnostics as 1-D series; vectors split into ``name_x`` and ``name_y``."""
     out = {}
     for f in dataclasses.fields(diags):
@@ -226,9 +294,12 @@ def _snapshot(out: pathlib.Path, index: int, state: State):
     return path, float(state.time), int(active.sum())
 
 
+def _concatenate(records: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.concatenate([r[k] for r in records]) for k in records[0]}
+
+
 def _write_series(out: pathlib.Path, snapshots, records, precision: str) -> None:
-    history = {k: np.concatenate([r[k] for r in records]) for k in records[0]}
-    io.write_history(out / "history.h5", history)
+    io.write_history(out / "history.h5", _concatenate(records))
     if snapshots:
         paths, times, counts = zip(*snapshots, strict=True)
         io.write_xdmf(
@@ -241,6 +312,6 @@ def _write_series(out: pathlib.Path, snapshots, records, precision: str) -> None
         )
 
 
-def _plain(value):
+def plain_value(value):
     value = np.asarray(value)
     return value.item() if value.ndim == 0 else value.tolist()

@@ -31,6 +31,8 @@ scans it; it is pure and un-jitted, so ``grad``/``vmap``/``jit`` compose outside
 
 from __future__ import annotations
 
+import math
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -119,7 +121,9 @@ def shift_particles(config: Config, state: State, pairs, params: Params) -> Stat
     rho = operators.summation_density(config, pairs, state.mass, state.active)
     volume, _ = particle_volume(config, state, rho, params)
     correction = operators.correction_matrix(pairs, volume)
-    speed = jnp.sqrt(jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0)))
+    speed2 = jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0))
+    # double where: d sqrt(x)/dx is infinite at x = 0 (a fluid at rest, e.g. the cylinder's start)
+    speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
     shift = shifting.shifting_displacement(
         pairs, fluid, speed, params.dt, params.shift_coefficient, config.dx
     )
@@ -399,3 +403,36 @@ def rollout(
     if throw:
         final = eqx.error_if(final, final.status != 0, "jaxsph: the run stopped unhealthy")
     return final, diags, taken
+
+
+def rollout_checkpointed(
+    config: Config, state: State, params: Params, n_steps: int, *, segment: int | None = None
+) -> tuple[State, StepDiagnostics, Array]:
+    """``rollout`` with two-level checkpointing for reverse mode (O(sqrt(n)) memory).
+
+    The run is a scan over ``ceil(n_steps / segment)`` segments; each segment is a
+    ``jax.checkpoint``-ed scan of ``segment`` per-step-checkpointed steps. Reverse mode keeps
+    one state per segment boundary plus, while one segment is replayed, one state per step of
+    it: about ``n_steps / segment + segment`` states (``2 sqrt(n_steps)`` at the default
+    ``segment = ceil(sqrt(n_steps))``) instead of every intermediate of every step, for about
+    one extra forward pass of compute. Steps past ``n_steps`` in the last segment are skipped
+    (``taken`` is False there), so the result equals ``rollout(..., n_steps)``.
+    """
+    segment = segment or max(1, math.isqrt(n_steps - 1) + 1)
+    n_segments = -(-n_steps // segment)
+    stop = state.step + n_steps
+
+    @jax.checkpoint
+    def run_segment(s, p):
+        return rollout(config, s, p, segment, stop_at=stop, checkpoint=True)
+
+    def body(s, _):
+        s, diags, taken = run_segment(s, params)
+        return s, (diags, taken)
+
+    final, (diags, taken) = jax.lax.scan(body, state, None, length=n_segments)
+
+    def flatten(x):
+        return x.reshape((-1, *x.shape[2:]))[:n_steps]
+
+    return final, jax.tree_util.tree_map(flatten, diags), flatten(taken)

@@ -52,3 +52,51 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
+
+
+def sweep_plot(rows: list[dict], varied: list[str], out: pathlib.Path) -> None:
+    """One panel per numeric metric of a sweep, against the first varied parameter.
+
+    Members that differ in the other varied parameters are separate lines; failed members
+    (no metrics) are left out.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x_name, others = varied[0], varied[1:]
+    skip = {*varied, "status", "steps", "t_end", "fluid_particles"}
+    metrics = sorted(
+        {
+            k
+            for r in rows
+            for k, v in r.items()
+            if k not in skip and isinstance(v, int | float) and not isinstance(v, bool)
+        }
+    )
+    if not metrics:
+        return
+    cols = min(3, len(metrics))
+    n_rows = -(-len(metrics) // cols)
+    fig, axes = plt.subplots(n_rows, cols, figsize=(4 * cols, 3 * n_rows), squeeze=False)
+    lines: dict[tuple, list[dict]] = {}
+    for r in rows:
+        lines.setdefault(tuple(r[k] for k in others), []).append(r)
+    for ax, metric in zip(axes.ravel(), metrics, strict=False):
+        for key, members in lines.items():
+            pts = sorted(
+                (r[x_name], r[metric]) for r in members if isinstance(r.get(metric), int | float)
+            )
+            if pts:
+                label = ", ".join(f"{k}={v}" for k, v in zip(others, key, strict=True)) or None
+                ax.plot(*zip(*pts, strict=True), "o-", label=label)
+        ax.set_xlabel(x_name)
+        ax.set_title(metric, fontsize=9)
+        if others:
+            ax.legend(fontsize=7)
+    for ax in axes.ravel()[len(metrics) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)

@@ -30,6 +30,8 @@ class ProgressBar:
 
     Args:
         total: Number of steps of the whole run.
+        initial: Steps already done when the bar starts (a resumed run); the ETA is estimated
+            from the steps done since.
         label: Text shown before the bar.
         stream: Output stream; defaults to ``sys.stderr``.
         enabled: If False nothing is written.
@@ -41,6 +43,7 @@ class ProgressBar:
         self,
         total: int,
         *,
+        initial: int = 0,
         label: str = "",
         stream: TextIO | None = None,
         enabled: bool = True,
@@ -48,6 +51,7 @@ class ProgressBar:
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.total = total
+        self.initial = initial
         self.label = label
         self.stream = sys.stderr if stream is None else stream
         self.enabled = enabled
@@ -70,7 +74,9 @@ class ProgressBar:
             return
         frac = min(max(done / self.total, 0.0), 1.0) if self.total > 0 else 1.0
         elapsed = self.clock() - self.start
-        eta = _format_duration(elapsed * (1 - frac) / frac) if done > 0 else "--"
+        done_here = done - self.initial
+        remaining = max(self.total - done, 0)
+        eta = _format_duration(elapsed * remaining / done_here) if done_here > 0 else "--"
         filled = round(frac * self.width)
         parts = [
             f"{self.label} [{'#' * filled}{'.' * (self.width - filled)}] "

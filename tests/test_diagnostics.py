@@ -12,6 +12,7 @@ from jaxsph.diagnostics import (
     lift_spectrum,
     recirculation_length,
     regime,
+    running_mean,
     signal_stats,
     strouhal_number,
 )
@@ -104,15 +105,29 @@ def test_window_must_be_positive():
 def test_signal_stats_of_a_sine():
     amp, f, mean = 0.7, 0.2, 1.3
     t = np.linspace(0.0, 200.0, 6001)  # 40 whole periods
-    stats = signal_stats(t, mean + amp * np.sin(2 * np.pi * f * t))
-    assert all(type(v) is float for v in stats.values())
+    stats = {
+        k: float(v) for k, v in signal_stats(t, mean + amp * np.sin(2 * np.pi * f * t)).items()
+    }
     assert stats["mean"] == pytest.approx(mean, abs=1e-12)
     assert stats["rms"] == pytest.approx(amp / np.sqrt(2), rel=1e-12)
     # the samples miss the crests by at most half a step
     assert amp * np.cos(np.pi * f * (t[1] - t[0])) <= stats["amplitude"] <= amp
     # only the window counts: a large start-up transient before t = 100 is ignored
     signal = np.where(t < 100.0, 5.0 * np.cos(t), mean + amp * np.sin(2 * np.pi * f * t))
-    assert signal_stats(t, signal, window=50.0) == pytest.approx(stats, rel=1e-12)
+    windowed = {k: float(v) for k, v in signal_stats(t, signal, window=50.0).items()}
+    assert windowed == pytest.approx(stats, rel=1e-12)
+
+
+def test_running_mean_removes_fast_noise_and_keeps_slow_signal():
+    t = np.linspace(0.0, 50.0, 5001)  # dt = 0.01
+    slow = np.sin(2 * np.pi * 0.2 * t)
+    noisy = slow + 0.5 * np.sin(2 * np.pi * 10.0 * t)  # period 0.1 = 10 samples
+    smooth = np.asarray(running_mean(noisy, half=5))  # width 11 samples = 0.11
+    gain = np.sinc(0.2 * 0.11)  # sin(pi f w) / (pi f w) of the slow component
+    inner = slice(10, -10)
+    np.testing.assert_allclose(smooth[inner], gain * slow[inner], atol=0.06)
+    assert np.abs(smooth[inner] - slow[inner]).max() < np.abs(noisy - slow).max() / 5
+    np.testing.assert_array_equal(running_mean(noisy, half=0), noisy)
 
 
 X_REAR = 0.5

@@ -21,6 +21,7 @@ from __future__ import annotations
 import functools
 import math
 
+import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import diagnostics
@@ -42,6 +43,8 @@ VOID_SHEPARD = 0.5
 # shedding if the filtered Cl amplitude exceeds this: above the force noise of coarse runs
 # (0.03 at D/dx = 6, Re 5), below shedding amplitudes (~0.1 just past onset, 0.3 at Re 100)
 REGIME_THRESHOLD = 0.05
+DIAMETER = 1.0
+FORCE_SCALE = 0.5 * 1.0 * 1.0**2 * DIAMETER  # rho U^2 D / 2 with rho = U = 1
 SPEED_FACTOR = 1.5  # U_ref = 1.5 U for the advective time-step limit (speed-up past the body)
 
 
@@ -88,7 +91,7 @@ def parameters() -> tuple[Parameter, ...]:
 
 def build(values: dict) -> Scene:
     dx = 1.0 / values["resolution"]
-    radius = 0.5
+    radius = 0.5 * DIAMETER
     cutoff = support_radius(values, dx)
     length = values["upstream"] + values["downstream"]
     width = values["width"]
@@ -179,14 +182,33 @@ def _param_error(name, allowed):
     )
 
 
+def force_coefficients(history: dict, *, dt: float, force_filter: float, scale: float):
+    """(Cd pressure, Cd viscous, Cl) series from the per-step forces, filtered.
+
+    C = F / (rho U^2 D / 2) (``scale`` is the denominator), smoothed by a centred running mean
+    of width ``force_filter``. The SPH force on a body carries step-to-step noise as fluid
+    particles slide past the wall particles (at the frequency U/dx, 10 per D/U at D/dx = 10).
+    The default width, 1 D/U, removes it and scales a shedding oscillation of frequency f by
+    sin(pi f w) / (pi f w): 0.96 at St = 0.165 (Re 100), which ``cl_rms`` and
+    ``cl_amplitude`` include. jax.numpy throughout (``jaxsph.sensitivity`` differentiates it).
+    """
+    half = max(1, round(0.5 * force_filter / dt)) if force_filter > 0 else 0
+    smooth = functools.partial(diagnostics.running_mean, half=half)
+    cd_p = smooth(jnp.asarray(history["force_pressure_x"]) / scale)
+    cd_v = smooth(jnp.asarray(history["force_viscous_x"]) / scale)
+    lift = jnp.asarray(history["force_pressure_y"]) + jnp.asarray(history["force_viscous_y"])
+    return cd_p, cd_v, smooth(lift / scale)
+
+
 def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
     """Force coefficients, Strouhal number, wake length and the wake-void number."""
     time = history["time"]
-    scale = 0.5 * 1.0 * 1.0**2 * (2 * geometry["radius"])  # rho U^2 D / 2
-    smooth = functools.partial(running_mean, time=time, width=values["force_filter"])
-    cd_p = smooth(history["force_pressure_x"] / scale)
-    cd_v = smooth(history["force_viscous_x"] / scale)
-    cl = smooth((history["force_pressure_y"] + history["force_viscous_y"]) / scale)
+    cd_p, cd_v, cl = force_coefficients(
+        history,
+        dt=float(time[1] - time[0]) if len(time) > 1 else 1.0,
+        force_filter=values["force_filter"],
+        scale=FORCE_SCALE,
+    )
     window = min(values["average_window"], float(time[-1] - time[0]))
     cd = diagnostics.signal_stats(time, cd_p + cd_v, window=window)
     cl_stats = diagnostics.signal_stats(time, cl, window=window)
@@ -214,23 +236,6 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
         "fluid_particles_max": int(np.max(history["n_fluid"])),
         "fluid_particles_initial": int(np.sum(np.asarray(initial.kind) == Kind.FLUID)),
     }
-
-
-def running_mean(signal, *, time, width):
-    """Centred running mean over ``width`` (time units); edges use the samples available.
-
-    The SPH force on a body carries step-to-step noise as fluid particles slide past the wall
-    particles (at the frequency U/dx, 10 per D/U at D/dx = 10); a width of a few dx/U removes
-    it and leaves the shedding (period about 5 D/U) intact.
-    """
-    signal = np.asarray(signal, dtype=np.float64)
-    if width <= 0 or len(signal) < 2:
-        return signal
-    half = max(1, round(0.5 * width / float(time[1] - time[0])))
-    csum = np.concatenate([[0.0], np.cumsum(signal)])
-    idx = np.arange(len(signal))
-    lo, hi = np.maximum(idx - half, 0), np.minimum(idx + half + 1, len(signal))
-    return (csum[hi] - csum[lo]) / (hi - lo)
 
 
 def _fluid(state):

@@ -1,0 +1,203 @@
+"""Horizon study (issue #4): autodiff vs finite differences of d<Cd>/dRe and dSt/dRe as the
+differentiated horizon grows, and windowed (truncated) gradients as the remedy.
+
+1. Spin up the cylinder at Re 100 (D/dx 5, 3 D upstream, 8 D downstream, 6 D wide, blockage
+   1/6) from rest to t = 60 D/U, where it sheds.
+2. From that state, for horizons of H steps: d<Cd>_H/dRe by reverse mode (nested
+   checkpointing) against a central finite difference with a relative step of 1e-4 (the
+   local derivative of the same program) and with a step of 5 % (Re 95 / 105).
+3. Remedy: split the longest horizon into windows of W steps along the reference trajectory
+   and average d<Cd>_W/dRe over the windows, each started from the reference state with no
+   gradient flowing into it (truncated backpropagation). Its bias is measured against the slope
+   of a vmapped sweep of <Cd> over the longest horizon at Re 90 ... 110.
+4. dSt/dRe at Re 100: autodiff over the longest horizon, the sweep slope, and Williamson's
+   relation St = -3.3265/Re + 0.1816 + 1.6e-4 Re (slope 4.93e-4 at Re 100).
+
+Writes experiments/results/gradient_horizon{,_quick}.json and .png.
+
+    python experiments/gradient_horizon.py --quick   # horizons up to 300 steps
+    python experiments/gradient_horizon.py           # horizons up to 1000 steps (43 D/U)
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxsph
+from jaxsph import diagnostics, scenes, sensitivity, sweep
+from jaxsph.integrate import rollout
+
+RESULTS = pathlib.Path(__file__).parent / "results"
+BASE = {
+    "re": 100.0,
+    "resolution": 5,
+    "upstream": 3.0,
+    "downstream": 8.0,
+    "width": 6.0,
+    "average_window": 1e6,  # the whole differentiated horizon
+}
+SWEEP_RE = (90.0, 95.0, 100.0, 105.0, 110.0)
+
+
+def williamson_slope(re: float) -> float:
+    return 3.3265 / re**2 + 1.6e-4
+
+
+def horizon_scene(scene, state, n_steps):
+    return dataclasses.replace(scene, state=state, n_steps=n_steps)
+
+
+def derivative_fns(scene, of: str, n_steps: int):
+    """jit-compiled (value_and_grad, value) of ``of`` over n_steps from a given state."""
+
+    def f(theta, state):
+        return sensitivity.output_fn(horizon_scene(scene, state, n_steps), of)(theta)
+
+    return jax.jit(jax.value_and_grad(f)), jax.jit(f)
+
+
+def central_difference(f, state, re: float, rel_step: float) -> float:
+    e = rel_step * re
+    plus = f({"re": jnp.asarray(re + e)}, state)
+    minus = f({"re": jnp.asarray(re - e)}, state)
+    return float(plus - minus) / (2 * e)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    horizons = [10, 30, 100, 300] if args.quick else [10, 30, 100, 300, 1000]
+    window = 100
+    spin_up = 60.0
+
+    start = time.perf_counter()
+    spin = jaxsph.run("cylinder", **BASE, t_end=spin_up)
+    print("spin-up", spin.summary["metrics"]["regime"], f"{time.perf_counter() - start:.0f} s")
+    state = spin.final
+    scene = scenes.build("cylinder", {**BASE, "t_end": spin_up})
+    theta = {"re": jnp.asarray(BASE["re"])}
+
+    rows = []
+    for n in horizons:
+        t0 = time.perf_counter()
+        grad_fn, value_fn = derivative_fns(scene, "cd_mean", n)
+        value, grad = grad_fn(theta, state)
+        jax.block_until_ready(grad)
+        t_grad = time.perf_counter() - t0
+        row = {
+            "steps": n,
+            "horizon_d_over_u": n * float(scene.params.dt),
+            "cd_mean": float(value),
+            "autodiff": float(grad["re"]),
+            "fd_local": central_difference(value_fn, state, BASE["re"], 1e-4),
+            "fd_5pct": central_difference(value_fn, state, BASE["re"], 0.05),
+            "grad_wall_s_incl_compile": round(t_grad, 1),
+        }
+        row["rel_diff_local"] = abs(row["autodiff"] - row["fd_local"]) / abs(row["fd_local"])
+        rows.append(row)
+        print(row, flush=True)
+
+    # windowed gradients along the reference trajectory of the longest horizon
+    longest = horizons[-1]
+    grad_w, _ = derivative_fns(scene, "cd_mean", window)
+    step_w = jax.jit(lambda s, p: rollout(scene.config, s, p, window)[0])
+    s, windowed = state, []
+    for _ in range(longest // window):
+        windowed.append(float(grad_w(theta, s)[1]["re"]))
+        s = step_w(s, scene.params)
+
+    # vmapped sweep of <Cd> and St over the longest horizon, from the same spun-up state
+    members = [
+        dataclasses.replace(
+            horizon_scene(scene, state, longest),
+            params=sensitivity.apply(scene, {"re": jnp.asarray(re)}),
+        )
+        for re in SWEEP_RE
+    ]
+    t0 = time.perf_counter()
+    _, histories, _, _ = sweep.run_group(members)
+    sweep_s = time.perf_counter() - t0
+    cd, st = [], []
+    for history in histories:
+        cd_p, cd_v, cl = scenes.cylinder.force_coefficients(
+            history,
+            dt=float(scene.params.dt),
+            force_filter=BASE.get("force_filter", 1.0),
+            scale=scenes.cylinder.FORCE_SCALE,
+        )
+        cd.append(float(jnp.mean(cd_p + cd_v)))
+        st.append(float(diagnostics.strouhal_number(history["time"], cl)))
+    cd_slope = float(np.polyfit(SWEEP_RE, cd, 1)[0])
+    st_slope = float(np.polyfit(SWEEP_RE, st, 1)[0])
+
+    grad_st, _ = derivative_fns(scene, "strouhal", longest)
+    st_value, st_grad = grad_st(theta, state)
+    out = {
+        "params": {**BASE, "spin_up": spin_up, "window_steps": window},
+        "dt": float(scene.params.dt),
+        "horizons": rows,
+        "windowed": {
+            "steps": window,
+            "windows": len(windowed),
+            "mean": float(np.mean(windowed)),
+            "std": float(np.std(windowed)),
+            "values": windowed,
+        },
+        "sweep": {
+            "re": SWEEP_RE,
+            "cd_mean": cd,
+            "strouhal": st,
+            "cd_slope": cd_slope,
+            "st_slope": st_slope,
+            "wall_s": round(sweep_s, 1),
+        },
+        "strouhal": {
+            "value": float(st_value),
+            "autodiff_dst_dre": float(st_grad["re"]),
+            "sweep_slope": st_slope,
+            "williamson_slope": williamson_slope(BASE["re"]),
+        },
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
+    print(json.dumps(out["windowed"] | {"values": None}), json.dumps(out["strouhal"]))
+    print("sweep", out["sweep"])
+    RESULTS.mkdir(exist_ok=True)
+    name = "gradient_horizon_quick" if args.quick else "gradient_horizon"
+    (RESULTS / f"{name}.json").write_text(json.dumps(out, indent=2))
+    plot(out, RESULTS / f"{name}.png")
+
+
+def plot(out: dict, path: pathlib.Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = out["horizons"]
+    t = [r["horizon_d_over_u"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.semilogy(t, [abs(r["autodiff"]) for r in rows], "o-", label="|autodiff|")
+    ax.semilogy(t, [abs(r["fd_local"]) for r in rows], "s--", label="|FD, step 1e-4|")
+    ax.semilogy(t, [abs(r["fd_5pct"]) for r in rows], "^:", label="|FD, step 5 %|")
+    ax.axhline(abs(out["sweep"]["cd_slope"]), color="k", lw=0.8, label="|sweep slope|")
+    w = out["windowed"]
+    ax.axhline(abs(w["mean"]), color="C3", lw=0.8, ls="--", label=f"|windowed ({w['steps']})|")
+    ax.set_xlabel("differentiated horizon [D/U]")
+    ax.set_ylabel("|d<Cd>/dRe|")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

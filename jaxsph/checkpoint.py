@@ -1,0 +1,241 @@
+"""Checkpoints: full snapshots of a run that let it continue, bit for bit, after a crash.
+
+``simulate(scene, out_dir=DIR, checkpoint_every=N)`` writes ``DIR/checkpoints/
+checkpoint_<step:08d>.h5`` at chunk ends and keeps the newest two. One file holds everything
+the driver needs to go on as if it had never stopped:
+
+* ``state/<field>``: every leaf of the ``State`` at full capacity (inactive slots included),
+  with its exact dtype;
+* ``history/<key>``: the per-step time series recorded so far;
+* the root attribute ``meta``: JSON with the scene name, its resolved parameters, the number
+  of chunks done, the chunk length, the step count of the whole run and the snapshots written
+  so far (paths relative to DIR, time, particle count);
+* the root attribute ``sha256``: the SHA-256 of the datasets (name, dtype, shape, bytes, in
+  name order) and of ``meta``.
+
+Files are written atomically (temporary file, fsync, ``os.replace``), so a crash leaves the
+previous checkpoints intact; :func:`find_checkpoint` still checks each candidate, newest first,
+and skips a truncated or corrupt one with a ``CheckpointWarning`` naming it. A checkpoint of
+another scene, other parameters or another chunk plan is refused with a ``ParameterError``:
+continuing from it would not reproduce the run it claims to belong to.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import re
+import warnings
+from pathlib import Path
+
+import h5py
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph.io import _atomic_target, _jsonable
+from jaxsph.scenes import ParameterError
+from jaxsph.state import State
+
+FORMAT = "jaxsph-checkpoint-1"
+KEEP = 2
+_NAME = re.compile(r"checkpoint_(\d+)\.h5")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is unreadable, truncated or corrupt."""
+
+
+class CheckpointWarning(UserWarning):
+    """A checkpoint was skipped on resume, or none was usable."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """Everything needed to continue a run after its first ``chunk`` chunks.
+
+    Attributes:
+        scene: scene name.
+        params: the scene's resolved parameter values (``Scene.values``).
+        chunk: number of chunks done; the run continues with chunk index ``chunk``.
+        chunk_length: steps per chunk of the run's plan.
+        n_steps: steps of the whole run.
+        state: the state after ``chunk`` chunks.
+        history: per-step series of the steps done so far.
+        snapshots: ``(path relative to the run folder, time, particle count)`` of each snapshot
+            written so far.
+    """
+
+    scene: str
+    params: dict
+    chunk: int
+    chunk_length: int
+    n_steps: int
+    state: State
+    history: dict[str, np.ndarray]
+    snapshots: tuple[tuple[str, float, int], ...]
+
+    @property
+    def step(self) -> int:
+        return int(self.state.step)
+
+
+def write_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Path:
+    """Write ``directory/checkpoint_<step:08d>.h5`` atomically and prune the folder.
+
+    Pruning keeps the new file and the ``KEEP - 1`` newest ones before it. Files of later
+    steps are removed too: they are not part of the run that has just reached this step (an
+    earlier, longer run in the same folder, or damaged files skipped on resume).
+
+    Returns:
+        Path of the written file.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    fields = dataclasses.fields(State)
+    state = {f.name: np.asarray(getattr(checkpoint.state, f.name)) for f in fields}
+    history = {key: np.asarray(value) for key, value in checkpoint.history.items()}
+    meta = json.dumps(
+        _jsonable(
+            {
+                "format": FORMAT,
+                "scene": checkpoint.scene,
+                "params": checkpoint.params,
+                "chunk": checkpoint.chunk,
+                "chunk_length": checkpoint.chunk_length,
+                "n_steps": checkpoint.n_steps,
+                "snapshots": checkpoint.snapshots,
+            }
+        ),
+        sort_keys=True,
+        allow_nan=False,
+    )
+    path = directory / f"checkpoint_{checkpoint.step:08d}.h5"
+    with _atomic_target(path) as tmp, h5py.File(tmp, "w") as f:
+        for group, arrays in (("state", state), ("history", history)):
+            g = f.create_group(group, track_order=True)
+            for name, value in arrays.items():
+                g.create_dataset(name, data=value)
+        f.attrs["meta"] = meta
+        f.attrs["sha256"] = _digest(state, history, meta)
+    older = 0
+    for step, old in _checkpoints_newest_first(directory):
+        older += step < checkpoint.step
+        if step > checkpoint.step or older >= KEEP:
+            old.unlink(missing_ok=True)
+    return path
+
+
+def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
+    """Read and verify a checkpoint written by :func:`write_checkpoint`.
+
+    Raises:
+        CheckpointError: if the file is unreadable, truncated or corrupt, or its checksum does
+            not match its content.
+    """
+    name = os.fspath(path)
+    try:
+        with h5py.File(path, "r") as f:
+            state = {key: np.asarray(f["state"][key][()]) for key in f["state"]}
+            history = {key: np.asarray(f["history"][key][()]) for key in f["history"]}
+            meta = str(f.attrs["meta"])
+            stored = str(f.attrs["sha256"])
+    except Exception as e:  # h5py raises OSError, KeyError, ValueError... on damaged files
+        raise CheckpointError(f"cannot read checkpoint {name!r} (truncated or corrupt): {e}") from e
+    if _digest(state, history, meta) != stored:
+        raise CheckpointError(f"checkpoint {name!r} is corrupt: SHA-256 checksum mismatch")
+    info = json.loads(meta)
+    expected = {f.name for f in dataclasses.fields(State)}
+    if info.get("format") != FORMAT or set(state) != expected:
+        raise CheckpointError(f"{name!r} is not a {FORMAT} file")
+    return Checkpoint(
+        scene=info["scene"],
+        params=info["params"],
+        chunk=info["chunk"],
+        chunk_length=info["chunk_length"],
+        n_steps=info["n_steps"],
+        state=State(**{key: jnp.asarray(value) for key, value in state.items()}),
+        history=history,
+        snapshots=tuple((str(p), float(t), int(n)) for p, t, n in info["snapshots"]),
+    )
+
+
+def find_checkpoint(
+    directory: str | os.PathLike,
+    *,
+    scene: str,
+    params: dict,
+    chunk_length: int,
+    n_steps: int,
+) -> Checkpoint | None:
+    """The newest intact checkpoint in ``directory``, checked against the run to continue.
+
+    Truncated or corrupt files are skipped with a ``CheckpointWarning`` naming the file and the
+    reason; when none is usable a ``CheckpointWarning`` says so and None is returned (the run
+    starts from step 0).
+
+    Args:
+        directory: the run's ``checkpoints`` folder.
+        scene, params: name and resolved parameters (``Scene.values``) of the run to continue.
+        chunk_length, n_steps: the run's chunk plan.
+
+    Raises:
+        ParameterError: if the newest intact checkpoint belongs to another scene, other
+            parameters or another chunk plan.
+    """
+    for _, path in _checkpoints_newest_first(Path(directory)):
+        try:
+            checkpoint = read_checkpoint(path)
+        except CheckpointError as e:
+            warnings.warn(f"{e}; skipping it", CheckpointWarning, stacklevel=2)
+            continue
+        _check_matches(path, checkpoint, scene, params, chunk_length, n_steps)
+        return checkpoint
+    warnings.warn(
+        f"no usable checkpoint in {os.fspath(directory)!r}; starting from step 0",
+        CheckpointWarning,
+        stacklevel=2,
+    )
+    return None
+
+
+def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps) -> None:
+    if checkpoint.scene != scene:
+        raise ParameterError(
+            f"checkpoint {os.fspath(path)!r} is of scene '{checkpoint.scene}', not '{scene}'"
+        )
+    current = json.loads(json.dumps(_jsonable(params)))
+    keys = current.keys() | checkpoint.params.keys()
+    differ = sorted(k for k in keys if current.get(k) != checkpoint.params.get(k))
+    if differ:
+        changes = ", ".join(
+            f"{k} = {checkpoint.params.get(k)!r} there, {current.get(k)!r} here" for k in differ
+        )
+        raise ParameterError(
+            f"checkpoint {os.fspath(path)!r} was written with other parameters ({changes}); "
+            "resume with the same scene and parameters (--set values), or start a new run in "
+            "another folder"
+        )
+    if (checkpoint.chunk_length, checkpoint.n_steps) != (chunk_length, n_steps):
+        raise ParameterError(
+            f"checkpoint {os.fspath(path)!r} has chunks of {checkpoint.chunk_length} steps over "
+            f"{checkpoint.n_steps} steps; this run has {chunk_length} over {n_steps}"
+        )
+
+
+def _checkpoints_newest_first(directory: Path) -> list[tuple[int, Path]]:
+    """``(step, path)`` of the ``checkpoint_<step>.h5`` files in ``directory``, newest first."""
+    found = [(int(m[1]), p) for p in directory.glob("*.h5") if (m := _NAME.fullmatch(p.name))]
+    return sorted(found, reverse=True)
+
+
+def _digest(state: dict, history: dict, meta: str) -> str:
+    sha = hashlib.sha256()
+    for group, arrays in (("state", state), ("history", history)):
+        for name in sorted(arrays):
+            value = np.asarray(arrays[name])
+            sha.update(f"{group}/{name}:{value.dtype.str}:{value.shape}".encode())
+            sha.update(value.tobytes())
+    sha.update(meta.encode())
+    return sha.hexdigest()

@@ -1,0 +1,316 @@
+"""Differentiable outputs of a scene: functions from parameters to scalars, for jax.grad,
+jax.jacfwd, jax.vmap and jax.jit.
+
+``output_fn(scene, of)`` returns ``f(theta) -> value``, where ``theta`` is a dict of 0-d
+arrays keyed by the names in ``PARAMETERS`` (a pytree; ``base_values(scene)`` gives the
+scene's own values). ``f`` writes theta into the scene's ``Params``, rolls the scene out for its
+``n_steps`` steps and computes the output from the final state and the per-step diagnostics
+with jax.numpy. The time step and the number of steps are those of the built scene: they are
+fixed numbers of the program, not functions of theta (a different Re would otherwise change
+the step count, a discrete event), so finite differences of ``f`` compare like with like.
+
+Reverse mode runs through ``integrate.rollout_checkpointed`` by default (two-level
+checkpointing: memory ~ 2 sqrt(n_steps) states, about one extra forward pass of compute). The
+PPE is solved by CG; its gradient is a second CG solve with the transposed (same, symmetric)
+operator, exact to the CG tolerance. Neighbour lists, shifting caps and buffer transitions are
+piecewise constant in theta: the gradient is the derivative of the smooth branch the run is on,
+and it agrees with finite differences only while a perturbation of theta does not change those
+discrete events (short horizons; see experiments/horizon_study.py for long ones).
+
+Outputs (``OUTPUTS``): every scene has ``kinetic_energy`` (final fluid kinetic energy,
+sum m |u|^2 / 2); taylor-green adds ``kinetic_energy_decay`` (KE(t_end) / KE(0)) and
+``kinetic_energy_rel_error`` (against the analytic e^{2bt}, b = -8 pi^2 nu for U = L = 1);
+cylinder adds ``cd_mean``, ``cd_pressure_mean``, ``cd_viscous_mean``, ``cl_mean``, ``cl_rms``
+(window statistics of the filtered force coefficients, as in summary.json) and ``strouhal``
+(the soft-argmax estimator of ``diagnostics.strouhal_number``, smooth in the lift signal).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxsph import diagnostics
+from jaxsph.integrate import rollout, rollout_checkpointed
+from jaxsph.scenes import ParameterError, Scene
+from jaxsph.scenes import cylinder as cylinder_scene
+from jaxsph.state import Params
+
+PARAMETERS = {
+    "re": "Reynolds number; sets viscosity = nu0 re0 / re (nu0, re0: the scene's values)",
+    "viscosity": "kinematic viscosity nu",
+    "inflow_speed": "mean inflow speed U of a channel with buffers (cylinder)",
+    "alpha": "density-relaxation coefficient of the PPE (seed Eq. 1)",
+    "shift_coefficient": "Xu et al. 2009 shifting coefficient C (needs shifting=true)",
+    "gradient_blend": "pressure-gradient blend b, 0 = sum, 1 = corrected (needs "
+    "gradient_model=blend)",
+}
+CHECKPOINT_MODES = ("nested", "step", "none")
+
+
+def _kinetic_energy(state) -> jax.Array:
+    speed2 = jnp.sum(state.velocity**2, axis=-1)
+    return 0.5 * jnp.sum(jnp.where(state.is_fluid, state.mass * speed2, 0.0))
+
+
+def _common_outputs(scene, initial, final, diags, params) -> dict:
+    return {"kinetic_energy": _kinetic_energy(final)}
+
+
+def _taylor_green_outputs(scene, initial, final, diags, params) -> dict:
+    decay = _kinetic_energy(final) / _kinetic_energy(initial)
+    exact = jnp.exp(-16.0 * math.pi**2 * params.viscosity * (final.time - initial.time))
+    return {
+        "kinetic_energy_decay": decay,
+        "kinetic_energy_rel_error": jnp.abs(decay - exact) / exact,
+    }
+
+
+def _cylinder_outputs(scene, initial, final, diags, params) -> dict:
+    history = {
+        "force_pressure_x": diags.force_pressure[:, 0],
+        "force_pressure_y": diags.force_pressure[:, 1],
+        "force_viscous_x": diags.force_viscous[:, 0],
+        "force_viscous_y": diags.force_viscous[:, 1],
+    }
+    values = scene.values
+    cd_p, cd_v, cl = cylinder_scene.force_coefficients(
+        history,
+        dt=float(scene.params.dt),
+        force_filter=values["force_filter"],
+        scale=cylinder_scene.FORCE_SCALE,
+    )
+    time = diags.time
+    span = float(scene.params.dt) * (scene.n_steps - 1)
+    window = min(values["average_window"], span)
+    cl_stats = diagnostics.signal_stats(time, cl, window=window)
+    return {
+        "cd_mean": diagnostics.signal_stats(time, cd_p + cd_v, window=window)["mean"],
+        "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
+        "cd_viscous_mean": diagnostics.signal_stats(time, cd_v, window=window)["mean"],
+        "cl_mean": cl_stats["mean"],
+        "cl_rms": cl_stats["rms"],
+        "strouhal": diagnostics.strouhal_number(time, cl, window=window),
+    }
+
+
+_SCENE_OUTPUTS = {"taylor-green": _taylor_green_outputs, "cylinder": _cylinder_outputs}
+OUTPUTS = {
+    name: ("kinetic_energy",)
+    + {
+        "taylor-green": ("kinetic_energy_decay", "kinetic_energy_rel_error"),
+        "cylinder": (
+            "cd_mean",
+            "cd_pressure_mean",
+            "cd_viscous_mean",
+            "cl_mean",
+            "cl_rms",
+            "strouhal",
+        ),
+    }.get(name, ())
+    for name in ("taylor-green", "poiseuille", "lid-driven-cavity", "cylinder")
+}
+
+
+def check_parameters(scene: Scene, names) -> None:
+    """Raise ``ParameterError`` for names that are unknown or have no effect in ``scene``."""
+    for name in names:
+        if name not in PARAMETERS:
+            raise ParameterError(
+                f"cannot differentiate with respect to '{name}'; differentiable parameters: "
+                f"{', '.join(PARAMETERS)}"
+            )
+    config = scene.config
+    inert = {
+        "shift_coefficient": (not config.shifting, "shifting=true"),
+        "gradient_blend": (config.gradient_model != "blend", "gradient_model=blend"),
+        "inflow_speed": (config.buffers is None, "a scene with inflow (cylinder)"),
+    }
+    for name in names:
+        if name in inert and inert[name][0]:
+            raise ParameterError(
+                f"parameter '{name}' has no effect in this configuration; it needs {inert[name][1]}"
+            )
+
+
+def check_output(scene: Scene, of: str) -> None:
+    allowed = OUTPUTS.get(scene.name, ("kinetic_energy",))
+    if of not in allowed:
+        raise ParameterError(
+            f"output '{of}' is not available for scene '{scene.name}'; one of {', '.join(allowed)}"
+        )
+
+
+def base_values(scene: Scene, names=tuple(PARAMETERS)) -> dict[str, jax.Array]:
+    """The scene's own values of the differentiable parameters ``names``."""
+    p = scene.params
+    table = {
+        "re": jnp.asarray(scene.values["re"], dtype=p.viscosity.dtype),
+        "viscosity": p.viscosity,
+        "inflow_speed": p.inflow_speed,
+        "alpha": p.alpha,
+        "shift_coefficient": p.shift_coefficient,
+        "gradient_blend": p.gradient_blend,
+    }
+    return {name: table[name] for name in names}
+
+
+def apply(scene: Scene, theta: dict) -> Params:
+    """The scene's Params with the values in ``theta`` substituted (differentiably)."""
+    params = scene.params
+    for name, value in theta.items():
+        value = jnp.asarray(value, dtype=params.viscosity.dtype)
+        if name == "re":
+            value = scene.params.viscosity * scene.values["re"] / value
+            name = "viscosity"
+        params = eqx.tree_at(lambda q, n=name: getattr(q, n), params, value)
+    return params
+
+
+def outputs_fn(
+    scene: Scene, names, *, checkpoint: str = "nested"
+) -> Callable[[dict], tuple[dict, jax.Array]]:
+    """``f(theta) -> ({output: value}, status)`` for the outputs ``names`` of ``scene``.
+
+    ``checkpoint``: "nested" (two-level, O(sqrt n) memory in reverse mode), "step" (one
+    state per step) or "none" (every intermediate is kept; fastest for short runs).
+    """
+    for of in names:
+        check_output(scene, of)
+    if checkpoint not in CHECKPOINT_MODES:
+        raise ParameterError(f"checkpoint must be one of {', '.join(CHECKPOINT_MODES)}")
+    extra = _SCENE_OUTPUTS.get(scene.name)
+
+    def f(theta: dict):
+        params = apply(scene, theta)
+        if checkpoint == "nested":
+            final, diags, _ = rollout_checkpointed(scene.config, scene.state, params, scene.n_steps)
+        else:
+            final, diags, _ = rollout(
+                scene.config,
+                scene.state,
+                params,
+                scene.n_steps,
+                checkpoint=checkpoint == "step",
+            )
+        out = _common_outputs(scene, scene.state, final, diags, params)
+        if extra is not None:
+            out.update(extra(scene, scene.state, final, diags, params))
+        return {k: out[k] for k in names}, final.status
+
+    return f
+
+
+def output_fn(scene: Scene, of: str, *, checkpoint: str = "nested") -> Callable[[dict], jax.Array]:
+    """``f(theta) -> value`` of one output: the function to pass to ``jax.grad``."""
+    f = outputs_fn(scene, (of,), checkpoint=checkpoint)
+    return lambda theta: f(theta)[0][of]
+
+
+def gradient(
+    scene: Scene,
+    of: str,
+    wrt,
+    *,
+    fd_check: bool = False,
+    fd_step: float = 1e-4,
+    checkpoint: str = "nested",
+) -> dict:
+    """Value of ``of`` and its gradient with respect to ``wrt``, optionally checked by FD.
+
+    The finite difference is central, ``(f(x + e) - f(x - e)) / 2e`` with ``e = fd_step |x|``
+    (``fd_step`` if x = 0), one parameter at a time.
+
+    Returns:
+        ``{"of", "value", "status", "wrt": {name: {"autodiff", "fd", "rel_diff"}}}``, with
+        ``rel_diff = |autodiff - fd| / max(|fd|, tiny)`` (None without ``fd_check``).
+    """
+    wrt = list(wrt)
+    check_parameters(scene, wrt)
+    check_output(scene, of)
+    theta = base_values(scene, wrt)
+    f = outputs_fn(scene, (of,), checkpoint=checkpoint)
+
+    def scalar(th):
+        out, status = f(th)
+        return out[of], status
+
+    (value, status), grads = jax.jit(jax.value_and_grad(scalar, has_aux=True))(theta)
+    result = {"of": of, "value": float(value), "status": int(status), "wrt": {}}
+    forward = jax.jit(scalar)
+    for name in wrt:
+        entry = {"autodiff": float(grads[name]), "fd": None, "rel_diff": None}
+        if fd_check:
+            x = float(theta[name])
+            e = fd_step * abs(x) if x != 0 else fd_step
+            plus = forward({**theta, name: jnp.asarray(x + e, theta[name].dtype)})[0]
+            minus = forward({**theta, name: jnp.asarray(x - e, theta[name].dtype)})[0]
+            fd = float(plus - minus) / (2 * e)
+            tiny = np.finfo(np.float64).tiny
+            entry["fd"] = fd
+            entry["rel_diff"] = abs(entry["autodiff"] - fd) / max(abs(fd), tiny)
+        result["wrt"][name] = entry
+    return result
+
+
+def calibrate(
+    scene: Scene,
+    of: str,
+    target: float,
+    wrt,
+    *,
+    start: dict | None = None,
+    learning_rate: float = 0.05,
+    iterations: int = 50,
+    tolerance: float = 1e-4,
+    checkpoint: str = "nested",
+) -> dict:
+    """Find parameters ``wrt`` for which output ``of`` equals ``target`` (optax Adam).
+
+    Minimises ``(f(theta) / target - 1)^2`` over ``log theta`` (the parameters stay positive
+    and the step is relative), from ``start`` (default: the scene's values), until the
+    relative mismatch is below ``tolerance`` or after ``iterations`` gradient steps.
+
+    Returns:
+        ``{"theta": {name: value}, "value", "iterations", "history": [{"theta", "value"}]}``.
+    """
+    import optax
+
+    wrt = list(wrt)
+    check_parameters(scene, wrt)
+    check_output(scene, of)
+    theta = base_values(scene, wrt) | {k: jnp.asarray(v) for k, v in (start or {}).items()}
+    for name, value in theta.items():
+        if not float(value) > 0:
+            raise ParameterError(f"calibrate needs a positive start for '{name}'; got {value}")
+    f = output_fn(scene, of, checkpoint=checkpoint)
+
+    def loss(log_theta):
+        value = f({k: jnp.exp(v) for k, v in log_theta.items()})
+        return (value / target - 1.0) ** 2, value
+
+    step = jax.jit(jax.value_and_grad(loss, has_aux=True))
+    optimizer = optax.adam(learning_rate)
+    log_theta = {k: jnp.log(v) for k, v in theta.items()}
+    state = optimizer.init(log_theta)
+    history = []
+    for _ in range(iterations + 1):
+        (_, value), grads = step(log_theta)
+        history.append(
+            {"theta": {k: float(jnp.exp(v)) for k, v in log_theta.items()}, "value": float(value)}
+        )
+        if abs(float(value) / target - 1.0) < tolerance:
+            break
+        updates, state = optimizer.update(grads, state)
+        log_theta = optax.apply_updates(log_theta, updates)
+    return {
+        "theta": history[-1]["theta"],
+        "value": history[-1]["value"],
+        "iterations": len(history) - 1,
+        "history": history,
+    }

@@ -1,0 +1,131 @@
+"""Gradients through the whole simulator: autodiff vs central finite differences (float64) on
+short Taylor-Green and cylinder runs, reverse vs forward mode, vmap of grad vs a loop, the
+two-level checkpointed rollout vs the plain one, and clear errors for parameters that cannot
+or need not be differentiated."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import scenes, sensitivity
+from jaxsph.integrate import rollout, rollout_checkpointed
+
+# 10 steps of a 16 x 16 TGV with every differentiable numerical parameter active
+TGV = {
+    "nx": 16,
+    "t_end": 0.2,
+    "cg_tol": 1e-12,
+    "gradient_model": "blend",
+    "gradient_blend": 0.7,
+    "alpha": 0.05,
+}
+# a small cylinder over the start of the inflow ramp: no buffer transition happens yet
+CYLINDER = {
+    "resolution": 5,
+    "t_end": 0.5,
+    "upstream": 2.0,
+    "downstream": 3.0,
+    "width": 4.0,
+    "cg_tol": 1e-12,
+}
+FD_TOLERANCE = 1e-6  # measured 3e-9 .. 3e-8
+
+
+@pytest.fixture(scope="module")
+def tgv():
+    return scenes.build("taylor-green", TGV)
+
+
+@pytest.fixture(scope="module")
+def tgv_grad(tgv):
+    f = sensitivity.output_fn(tgv, "kinetic_energy_decay")
+    return f, jax.jit(jax.grad(f))
+
+
+def test_tgv_gradients_match_finite_differences(tgv):
+    wrt = ["re", "alpha", "shift_coefficient", "gradient_blend"]
+    result = sensitivity.gradient(tgv, "kinetic_energy_decay", wrt, fd_check=True)
+    assert result["status"] == 0
+    for name in wrt:
+        entry = result["wrt"][name]
+        print(name, entry)
+        assert entry["rel_diff"] < FD_TOLERANCE, name
+    # physics sign: a higher Re (less viscosity) keeps more kinetic energy
+    assert result["wrt"]["re"]["autodiff"] > 0
+
+
+def test_cylinder_gradients_match_finite_differences():
+    scene = scenes.build("cylinder", CYLINDER)
+    wrt = ["re", "inflow_speed", "alpha"]
+    result = sensitivity.gradient(scene, "cd_mean", wrt, fd_check=True)
+    assert result["status"] == 0
+    for name in wrt:
+        entry = result["wrt"][name]
+        print(name, entry)
+        assert entry["rel_diff"] < FD_TOLERANCE, name
+
+
+def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):
+    f, grad = tgv_grad
+    theta = sensitivity.base_values(tgv, ["re", "alpha"])
+    reverse = grad(theta)
+    forward = jax.jit(jax.jacfwd(f))(theta)
+    for name in theta:
+        np.testing.assert_allclose(reverse[name], forward[name], rtol=1e-9)
+
+
+def test_vmap_of_grad_equals_a_loop_of_grad(tgv_grad):
+    _, grad = tgv_grad
+    batch = {"re": jnp.asarray([80.0, 120.0]), "alpha": jnp.asarray([0.05, 0.1])}
+    batched = jax.jit(jax.vmap(grad))(batch)
+    for i in range(2):
+        single = grad({k: v[i] for k, v in batch.items()})
+        for name in batch:
+            np.testing.assert_allclose(batched[name][i], single[name], rtol=1e-9)
+    assert not np.isclose(batched["re"][0], batched["re"][1], rtol=1e-3)
+
+
+def test_checkpointed_rollout_equals_plain_rollout(tgv):
+    n = tgv.n_steps
+    plain, plain_diags, _ = rollout(tgv.config, tgv.state, tgv.params, n)
+    nested, nested_diags, taken = rollout_checkpointed(
+        tgv.config, tgv.state, tgv.params, n, segment=3
+    )  # 4 segments of 3: the last two steps are skipped
+    assert taken.shape == (n,) and bool(jnp.all(taken))
+    np.testing.assert_array_equal(plain.position, nested.position)
+    np.testing.assert_array_equal(plain_diags.kinetic_energy, nested_diags.kinetic_energy)
+    assert int(nested.step) == n
+
+
+@pytest.mark.parametrize(
+    ("options", "wrt", "message"),
+    [
+        ({}, "density", "cannot differentiate with respect to 'density'"),
+        ({}, "gradient_blend", "needs gradient_model=blend"),
+        ({"shifting": False}, "shift_coefficient", "needs shifting=true"),
+        ({}, "inflow_speed", "needs a scene with inflow"),
+    ],
+)
+def test_parameters_without_effect_are_refused(options, wrt, message):
+    scene = scenes.build("taylor-green", {"nx": 16, "t_end": 0.02, **options})
+    with pytest.raises(scenes.ParameterError, match=message):
+        sensitivity.gradient(scene, "kinetic_energy", [wrt])
+
+
+def test_unknown_output_is_refused(tgv):
+    with pytest.raises(scenes.ParameterError, match="output 'cd_mean' is not available"):
+        sensitivity.output_fn(tgv, "cd_mean")
+
+
+def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv):
+    """Inverse problem: the KE decay of Re 80 is the target; start at Re 120."""
+    f = jax.jit(sensitivity.output_fn(tgv, "kinetic_energy_decay"))
+    target = float(f({"re": jnp.asarray(80.0)}))
+    result = sensitivity.calibrate(
+        tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0}, learning_rate=0.1
+    )
+    print("calibration:", result["iterations"], "iterations, Re =", result["theta"]["re"])
+    assert abs(result["value"] / target - 1) < 1e-4
+    assert result["theta"]["re"] == pytest.approx(80.0, rel=0.01)
+    assert result["iterations"] < 50
