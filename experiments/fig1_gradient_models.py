@@ -1,10 +1,12 @@
 """The seed's Fig. 1: sum model vs corrected difference + shifting behind a cylinder (issue #3).
 
 Runs the cylinder at a shedding Re with (a) the conventional sum pressure gradient (seed Eq. 2)
-without shifting and (b) the corrected difference gradient (Eqs. 3+4) with shifting, and
-reports the wake-void number of each (``wake_void_fraction``: fraction of probe points behind
-the cylinder where the Shepard sum falls below 1/2). Writes the final snapshots' pressure and
-particles to ``experiments/results/fig1.png`` and the numbers to ``fig1.json``.
+without shifting, (a') the sum gradient with shifting (which of the two matters) and (b) the
+corrected difference gradient (Eqs. 3+4) with shifting, and reports the wake-void number of
+each, of its last state (the frozen failing state when a run stops; ``wake_void_fraction``:
+the fraction of probe points behind the cylinder where the Shepard sum falls below 1/2).
+Writes the final snapshots' pressure and particles to ``experiments/results/fig1.png`` and
+the numbers to ``fig1.json``.
 
     python experiments/fig1_gradient_models.py --quick     # D/dx 6, t = 40 (a few minutes)
     python experiments/fig1_gradient_models.py             # D/dx 10, t = 80
@@ -20,11 +22,13 @@ import time
 import numpy as np
 
 import jaxsph
+from jaxsph.scenes import cylinder
 from jaxsph.state import Kind
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 VARIANTS = {
     "sum, no shifting (seed Fig. 1a)": {"gradient_model": "sum", "shifting": False},
+    "sum + shifting": {"gradient_model": "sum"},
     "corrected difference + shifting (Fig. 1b)": {"gradient_model": "corrected"},
 }
 
@@ -42,14 +46,20 @@ def main() -> None:
     for label, variant in VARIANTS.items():
         start = time.perf_counter()
         result = jaxsph.run("cylinder", throw=False, **base, **variant)
+        scene = result.scene
         out[label] = {
             "status": result.summary["status"],
             "t": result.summary["t_end"],
             "wall_time_s": round(time.perf_counter() - start, 1),
             **{
                 k: result.summary["metrics"].get(k)
-                for k in ("wake_void_fraction", "cd_mean", "cl_amplitude", "strouhal", "regime")
+                for k in ("cd_mean", "cl_amplitude", "strouhal", "regime")
             },
+            # of the last state, also when the run stopped unhealthy (its frozen failing state)
+            "wake_void_fraction": cylinder.wake_void_fraction(
+                result.final, scene.geometry, scene.config
+            ),
+            "density_error_max": result.summary["density_error_max"],
         }
         finals[label] = result.final
         print(label, out[label], flush=True)

@@ -1,22 +1,22 @@
 """Horizon study (issue #4): autodiff vs finite differences of d<Cd>/dRe and dSt/dRe as the
 differentiated horizon grows, and windowed (truncated) gradients as the remedy.
 
-1. Spin up the cylinder at Re 100 (D/dx 5, 3 D upstream, 8 D downstream, 6 D wide, blockage
+1. Spin up the cylinder at Re 100 (D/dx 6, 3 D upstream, 8 D downstream, 6 D wide, blockage
    1/6) from rest to t = 60 D/U, where it sheds.
 2. From that state, for horizons of H steps: d<Cd>_H/dRe by reverse mode (nested
    checkpointing) against a central finite difference with a relative step of 1e-4 (the
    local derivative of the same program) and with a step of 5 % (Re 95 / 105).
-3. Remedy: split the longest horizon into windows of W steps along the reference trajectory
-   and average d<Cd>_W/dRe over the windows, each started from the reference state with no
-   gradient flowing into it (truncated backpropagation). Its bias is measured against the slope
-   of a vmapped sweep of <Cd> over the longest horizon at Re 90 ... 110.
+3. Remedy: split a 1000-step reference trajectory into windows of W = 10 steps and average
+   d<Cd>_W/dRe over the windows, each started from the reference state with no gradient
+   flowing into it (truncated backpropagation). Its bias is measured against the slope of a
+   sweep of <Cd> over the 1000 steps at Re 90 ... 110 (linear fit).
 4. dSt/dRe at Re 100: autodiff over the longest horizon, the sweep slope, and Williamson's
    relation St = -3.3265/Re + 0.1816 + 1.6e-4 Re (slope 4.93e-4 at Re 100).
 
 Writes experiments/results/gradient_horizon{,_quick}.json and .png.
 
-    python experiments/gradient_horizon.py --quick   # horizons up to 300 steps
-    python experiments/gradient_horizon.py           # horizons up to 1000 steps (43 D/U)
+    python experiments/gradient_horizon.py --quick   # horizons up to 100 steps, reference 300
+    python experiments/gradient_horizon.py           # horizons up to 300 steps, reference 1000
 """
 
 from __future__ import annotations
@@ -32,13 +32,14 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxsph
-from jaxsph import diagnostics, scenes, sensitivity, sweep
+from jaxsph import diagnostics, scenes, sensitivity
+from jaxsph.driver import history_dict
 from jaxsph.integrate import rollout
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 BASE = {
     "re": 100.0,
-    "resolution": 5,
+    "resolution": 6,
     "upstream": 3.0,
     "downstream": 8.0,
     "width": 6.0,
@@ -75,8 +76,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
-    horizons = [10, 30, 100, 300] if args.quick else [10, 30, 100, 300, 1000]
-    window = 100
+    horizons = [10, 20, 30, 100] if args.quick else [10, 20, 30, 100, 300]
+    window = 10  # the horizon over which autodiff still agrees with FD (see the table)
+    longest = 300 if args.quick else 1000  # reference trajectory and sweep window
     spin_up = 60.0
 
     start = time.perf_counter()
@@ -106,8 +108,7 @@ def main() -> None:
         rows.append(row)
         print(row, flush=True)
 
-    # windowed gradients along the reference trajectory of the longest horizon
-    longest = horizons[-1]
+    # windowed gradients along the reference trajectory
     grad_w, _ = derivative_fns(scene, "cd_mean", window)
     step_w = jax.jit(lambda s, p: rollout(scene.config, s, p, window)[0])
     s, windowed = state, []
@@ -115,19 +116,15 @@ def main() -> None:
         windowed.append(float(grad_w(theta, s)[1]["re"]))
         s = step_w(s, scene.params)
 
-    # vmapped sweep of <Cd> and St over the longest horizon, from the same spun-up state
-    members = [
-        dataclasses.replace(
-            horizon_scene(scene, state, longest),
-            params=sensitivity.apply(scene, {"re": jnp.asarray(re)}),
-        )
-        for re in SWEEP_RE
-    ]
+    # sweep of <Cd> and St over the reference window, from the same spun-up state: one
+    # compiled rollout called per Re (on a CPU a loop beats vmap, see the README)
+    run_long = jax.jit(lambda s, p: rollout(scene.config, s, p, longest))
     t0 = time.perf_counter()
-    _, histories, _, _ = sweep.run_group(members)
-    sweep_s = time.perf_counter() - t0
     cd, st = [], []
-    for history in histories:
+    for re in SWEEP_RE:
+        final, diags, _ = run_long(state, sensitivity.apply(scene, {"re": jnp.asarray(re)}))
+        assert int(final.status) == 0, f"Re {re}: status {int(final.status)}"
+        history = history_dict(diags)
         cd_p, cd_v, cl = scenes.cylinder.force_coefficients(
             history,
             dt=float(scene.params.dt),
@@ -136,13 +133,14 @@ def main() -> None:
         )
         cd.append(float(jnp.mean(cd_p + cd_v)))
         st.append(float(diagnostics.strouhal_number(history["time"], cl)))
+    sweep_s = time.perf_counter() - t0
     cd_slope = float(np.polyfit(SWEEP_RE, cd, 1)[0])
     st_slope = float(np.polyfit(SWEEP_RE, st, 1)[0])
 
-    grad_st, _ = derivative_fns(scene, "strouhal", longest)
+    grad_st, _ = derivative_fns(scene, "strouhal", horizons[-1])
     st_value, st_grad = grad_st(theta, state)
     out = {
-        "params": {**BASE, "spin_up": spin_up, "window_steps": window},
+        "params": {**BASE, "spin_up": spin_up, "window_steps": window, "reference": longest},
         "dt": float(scene.params.dt),
         "horizons": rows,
         "windowed": {
@@ -161,6 +159,7 @@ def main() -> None:
             "wall_s": round(sweep_s, 1),
         },
         "strouhal": {
+            "autodiff_steps": horizons[-1],
             "value": float(st_value),
             "autodiff_dst_dre": float(st_grad["re"]),
             "sweep_slope": st_slope,

@@ -5,7 +5,7 @@ Runs a Re sweep of the cylinder (or any scene) twice: as one compiled vmapped pr
 program), checks that both give the same metrics, and records both wall times. Writes
 experiments/results/sweep_vs_loop_<scene>.json and the sweep's St(Re) beside Williamson (1988).
 
-    python experiments/sweep_vs_loop.py                   # cylinder D/dx 5, Re 60..200, t 60
+    python experiments/sweep_vs_loop.py                   # cylinder D/dx 6, Re 60..200, t 60
     python experiments/sweep_vs_loop.py --scene taylor-green --set nx=32 --set t_end=1
 """
 
@@ -24,7 +24,7 @@ from jaxsph.cli import parse_assignments
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 CYLINDER = {
-    "resolution": "5",
+    "resolution": "6",
     "upstream": "3",
     "downstream": "8",
     "width": "6",

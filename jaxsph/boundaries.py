@@ -177,8 +177,9 @@ class ChannelBuffers:
     ``U(t) profile(y)`` (Dirichlet velocity) and get the pressure extrapolated from the fluid
     (Neumann); one crossing ``x = inflow_end`` becomes fluid and spawns a replacement one
     buffer length upstream into a free slot. Outflow buffer ``[outflow_start, outflow_end)``:
-    fluid crossing ``outflow_start`` freezes its velocity and pressure (the pressure is a
-    Dirichlet value of the PPE) and keeps moving; past ``outflow_end`` its slot is freed.
+    fluid crossing ``outflow_start`` freezes its pressure (a Dirichlet value of the PPE) and
+    moves with the row-wise mean velocity of the fluid just upstream (zero gradient,
+    ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed.
 
     Attributes:
         inflow_start, inflow_end, outflow_start, outflow_end: buffer limits in x.

@@ -1,6 +1,6 @@
 """Command-line interface: ``jaxsph run SCENE --set k=v ... --out DIR``, ``jaxsph scenes``,
 ``jaxsph grad SCENE --of OUTPUT --wrt PARAM,... [--fd-check]`` and
-``jaxsph sweep SCENE --vary PARAM=v1,v2,...``.
+``jaxsph sweep SCENE --vary PARAM=v1,v2,...`` and ``jaxsph bench [--n N ...]``.
 
 Errors in the input are one line on stderr naming the parameter and its allowed range, with
 exit code 2 and no traceback; a run that stops unhealthy prints its diagnostic and exits 3
@@ -22,6 +22,14 @@ EXIT_BAD_INPUT = 2
 EXIT_UNHEALTHY = 3
 
 
+def overrides_of(args) -> dict[str, str]:
+    """``--set`` assignments plus ``--preset``."""
+    out = parse_assignments(args.set)
+    if getattr(args, "preset", None):
+        out["preset"] = args.preset
+    return out
+
+
 def parse_assignments(items: list[str]) -> dict[str, str]:
     """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``; malformed items are errors."""
     out = {}
@@ -34,6 +42,11 @@ def parse_assignments(items: list[str]) -> dict[str, str]:
 
 
 def cmd_scenes(args) -> int:
+    print("presets (--preset NAME, applied before --set):")
+    for name, values in scenes.PRESETS.items():
+        shown = ", ".join(f"{k}={v}" for k, v in values.items()) or "the defaults"
+        print(f"    {name}: {shown}")
+    print()
     for name, spec in scenes.SCENES.items():
         print(f"{name}: {spec.doc}")
         for p in spec.parameters:
@@ -54,7 +67,7 @@ def cmd_run(args) -> int:
             f"--out {args.out!r} and --resume {args.resume!r} name different folders; "
             "--resume DIR continues the run in DIR"
         )
-    scene = scenes.build(args.scene, parse_assignments(args.set))
+    scene = scenes.build(args.scene, overrides_of(args))
     out = args.resume or args.out or f"runs/{args.scene}"
     try:
         with warnings.catch_warnings():
@@ -90,7 +103,7 @@ def cmd_grad(args) -> int:
     from jaxsph import io, sensitivity
     from jaxsph.state import describe_status
 
-    scene = scenes.build(args.scene, parse_assignments(args.set))
+    scene = scenes.build(args.scene, overrides_of(args))
     wrt = [w.strip() for w in args.wrt.split(",") if w.strip()]
     if not wrt:
         raise ParameterError("--wrt expects PARAM[,PARAM...]")
@@ -142,7 +155,7 @@ def cmd_sweep(args) -> int:
     result = sweep.sweep(
         args.scene,
         parse_vary(args.vary),
-        parse_assignments(args.set),
+        overrides_of(args),
         devices=args.devices,
         progress=not args.quiet,
     )
@@ -171,6 +184,38 @@ def cmd_sweep(args) -> int:
     return EXIT_UNHEALTHY if failed else 0
 
 
+def cmd_bench(args) -> int:
+    import pathlib
+
+    from jaxsph import bench, io
+
+    if args.scene not in bench.SCENES:
+        raise ParameterError(f"--scene must be one of {', '.join(bench.SCENES)}")
+    for n in args.n:
+        if not 64 <= n <= 10_000_000:
+            raise ParameterError(f"--n must be in [64, 10000000]; got {n}")
+    if not 1 <= args.repeats <= 1000:
+        raise ParameterError(f"--repeats must be in [1, 1000]; got {args.repeats}")
+    overrides = overrides_of(args)
+    for precision in args.precision:  # validate every case before the first compiles
+        bench.build(args.scene, args.n[0], precision, overrides)
+    out = pathlib.Path(args.out or "runs/bench")
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for n in args.n:
+        for precision in args.precision:
+            rows.append(
+                bench.bench_case(
+                    args.scene, n, precision, repeats=args.repeats, overrides=overrides
+                )
+            )
+            print(bench.markdown_table(rows[-1:]).splitlines()[-1], flush=True)
+            io.write_json_atomic(out / "bench.json", rows)
+            (out / "bench.md").write_text(bench.markdown_table(rows) + "\n")
+    print(bench.markdown_table(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jaxsph", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -183,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a scene parameter (repeatable)",
     )
+    run.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
     run.add_argument("--out", help="output folder (default runs/SCENE)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument(
@@ -206,6 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     grad.add_argument("--of", required=True, help="output, e.g. kinetic_energy_decay, cd_mean")
     grad.add_argument("--wrt", required=True, help="PARAM[,PARAM...], e.g. re,alpha")
     grad.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    grad.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
     grad.add_argument("--fd-check", action="store_true", help="compare with central FD")
     grad.add_argument("--fd-step", type=float, default=1e-4, help="relative FD step")
     grad.add_argument(
@@ -222,10 +269,24 @@ def build_parser() -> argparse.ArgumentParser:
         "--vary", action="append", default=[], metavar="PARAM=v1,v2,...", help="repeatable"
     )
     swp.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    swp.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
     swp.add_argument("--devices", type=int, help="devices to shard the batch over (default all)")
     swp.add_argument("--out", help="output folder (default runs/SCENE-sweep)")
     swp.add_argument("--quiet", action="store_true", help="no progress bar")
     swp.set_defaults(func=cmd_sweep)
+    bnc = sub.add_parser("bench", help="time per step by phase: bench.json and bench.md")
+    bnc.add_argument("--scene", default="taylor-green", help="taylor-green or cylinder")
+    bnc.add_argument(
+        "--n", type=int, nargs="+", default=[2500, 10_000, 40_000], help="particle counts"
+    )
+    bnc.add_argument(
+        "--precision", nargs="+", default=["float64", "float32"], choices=("float64", "float32")
+    )
+    bnc.add_argument("--repeats", type=int, default=5, help="timed calls per figure (median)")
+    bnc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    bnc.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
+    bnc.add_argument("--out", help="output folder (default runs/bench)")
+    bnc.set_defaults(func=cmd_bench)
     return parser
 
 

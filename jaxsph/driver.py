@@ -33,6 +33,7 @@ import numpy as np
 from jaxsph import boundaries, io
 from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
 from jaxsph.integrate import rollout
+from jaxsph.neighbors import cell_coordinates
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import Scene
 from jaxsph.state import Config, Kind, State, Status, describe_status
@@ -197,7 +198,11 @@ def simulate(
     history = _concatenate(records)
 
     status = int(state.status)
-    message = "ok" if status == 0 else failure_message(scene.config, state, history)
+    message = (
+        "ok"
+        if status == 0
+        else failure_message(scene.config, state, history, rest_density=float(scene.params.density))
+    )
     metrics = scene.metrics(scene.state, state, history) if status == 0 else {}
     summary = {
         "scene": scene.name,
@@ -235,7 +240,9 @@ def simulate(
     return result
 
 
-def failure_message(config: Config, state: State, history: dict[str, np.ndarray]) -> str:
+def failure_message(
+    config: Config, state: State, history: dict[str, np.ndarray], *, rest_density: float = 1.0
+) -> str:
     """What went wrong, at which step and time, and where (particle index and position)."""
     bad = np.nonzero(history["status"] != 0)[0]
     first = int(bad[0]) if bad.size else len(history["status"]) - 1
@@ -243,13 +250,13 @@ def failure_message(config: Config, state: State, history: dict[str, np.ndarray]
     t = float(history["time"][first])
     status = int(state.status)
     parts = [f"run stopped at step {step} (t = {t:.6g}): " + "; ".join(describe_status(status))]
-    where = _offending_particle(config, state, status)
+    where = _offending_particle(config, state, status, rest_density)
     if where:
         parts.append(where)
     return ". ".join(parts)
 
 
-def _offending_particle(config: Config, state: State, status: int) -> str:
+def _offending_particle(config: Config, state: State, status: int, rest_density: float) -> str:
     fluid = np.asarray(state.kind) == Kind.FLUID
     x = np.asarray(state.position)
     u = np.asarray(state.velocity)
@@ -263,12 +270,37 @@ def _offending_particle(config: Config, state: State, status: int) -> str:
         if config.has_walls:
             depth = np.asarray(boundaries.solid_sdf(config.solids, jnp.asarray(x)))
             bad = bad | (fluid & (depth > 0.5 * config.dx))
+    elif status & Status.DENSITY_ERROR:
+        error = np.abs(np.asarray(state.density) / rest_density - 1.0)
+        bad = fluid & (error > config.max_density_error)
+    elif status & Status.CELL_OVERFLOW:
+        return _fullest_cell(config, state)
     if not bad.any():
         return ""
     i = int(np.argmax(bad))
     return (
         f"offending particle: index {i} (1 of {int(bad.sum())}) at position "
         f"{np.round(x[i], 6).tolist()} with velocity {np.round(u[i], 6).tolist()}"
+    )
+
+
+def _fullest_cell(config: Config, state: State) -> str:
+    """Where the cell list overflowed: the fullest cell, its centre and what it holds."""
+    active = np.asarray(state.active)
+    cells = np.asarray(cell_coordinates(config, jnp.asarray(state.position)))[active]
+    ny = config.cells_per_axis[1]
+    ids = cells[:, 0] * ny + cells[:, 1]
+    counts = np.bincount(ids)
+    fullest = int(np.argmax(counts))
+    side = np.asarray(config.box_length) / np.asarray(config.cells_per_axis)
+    centre = np.asarray(config.lower) + (np.asarray(divmod(fullest, ny)) + 0.5) * side
+    kinds = np.asarray(state.kind)[active][ids == fullest]
+    held = ", ".join(
+        f"{int(np.sum(kinds == k))} {k.name.lower()}" for k in Kind if np.any(kinds == k)
+    )
+    return (
+        f"fullest cell: {int(counts[fullest])} particles (cell_capacity "
+        f"{config.cell_capacity}) centred at {np.round(centre, 4).tolist()} ({held})"
     )
 
 

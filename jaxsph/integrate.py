@@ -125,7 +125,13 @@ def shift_particles(config: Config, state: State, pairs, params: Params) -> Stat
     # double where: d sqrt(x)/dx is infinite at x = 0 (a fluid at rest, e.g. the cylinder's start)
     speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
     shift = shifting.shifting_displacement(
-        pairs, fluid, speed, params.dt, params.shift_coefficient, config.dx
+        pairs,
+        fluid,
+        speed,
+        params.dt,
+        params.shift_coefficient,
+        config.dx,
+        taper_radius=config.cutoff if config.shifting_taper else None,
     )
     velocity, p = shifting.taylor_correct(
         pairs, correction, volume, shift, state.velocity, state.pressure
@@ -149,9 +155,7 @@ def make_step(config: Config):
         fluid, active, moving = state.is_fluid, state.active, state.moving
         dt = params.dt
         if buffers is not None:
-            state = eqx.tree_at(
-                lambda s: s.velocity, state, buffer_velocity(buffers, state, params)
-            )
+            state = eqx.tree_at(lambda s: s.velocity, state, buffer_velocity(config, state, params))
         # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
         x_half = jnp.where(
             moving[:, None], state.position + 0.5 * dt * state.velocity, state.position
@@ -226,6 +230,7 @@ def make_step(config: Config):
             f_pressure = body_force(state, exchange, body_j)
             f_viscous = body_force(state, visc_terms, body_j)
 
+        density_error = jnp.max(jnp.where(fluid, jnp.abs(rho / params.density - 1.0), 0.0))
         new = State(
             position=x_new,
             velocity=u_new,
@@ -235,7 +240,9 @@ def make_step(config: Config):
             kind=state.kind,
             time=state.time + dt,
             step=state.step + 1,
-            status=state.status | nbrs.status | health_bits(config, state, x_new, u_new, residual),
+            status=state.status
+            | nbrs.status
+            | health_bits(config, state, x_new, u_new, residual, density_error),
         )
         if buffers is not None:
             new = buffer_transitions(buffers, new, params)
@@ -245,7 +252,7 @@ def make_step(config: Config):
             kinetic_energy=0.5 * jnp.sum(jnp.where(fluid, state.mass * speed2, 0.0)),
             max_speed=jnp.sqrt(jnp.max(jnp.where(fluid, speed2, 0.0))),
             cg_residual=residual,
-            density_error=jnp.max(jnp.where(fluid, jnp.abs(rho / params.density - 1.0), 0.0)),
+            density_error=density_error,
             n_fluid=jnp.sum(new.is_fluid).astype(jnp.int32),
             force_pressure=f_pressure,
             force_viscous=f_viscous,
@@ -256,26 +263,44 @@ def make_step(config: Config):
     return step
 
 
-def buffer_velocity(buffers, state: State, params: Params):
+def buffer_velocity(config: Config, state: State, params: Params):
     """Velocities of buffer particles at the start of a step.
 
-    Inflow: the prescribed profile. Outflow: frozen at crossing, except during the inflow ramp,
-    when the outflow moves with the mean inflow velocity U ramp(t): velocities frozen while the
-    flow accelerates would stall the buffer and pile up the fluid behind it.
+    Inflow: the prescribed profile. Outflow: zero-gradient in x, row by row: each outflow
+    particle moves with the mean velocity of the fluid in its row (height dx) of the strip one
+    kernel support upstream of ``outflow_start``, with u_x >= 0 so that nothing flows back in
+    (a row without fluid keeps its velocity). Velocities frozen at crossing, the alternative,
+    let the slow particles of a wake be overtaken inside the buffer and pile up until the cell
+    list overflows (measured: every Re >= 70 run at D/dx 6 stopped so at t ~ 25-29 D/U).
     """
-    kind, y, t = state.kind, state.position[:, 1], state.time
+    buffers = config.buffers
+    kind, x, y, t = state.kind, state.position[:, 0], state.position[:, 1], state.time
     u_in = buffers.inflow_velocity(y, t, params.inflow_speed)
     u = jnp.where((kind == Kind.INFLOW)[:, None], u_in, state.velocity)
-    mean = jnp.stack([params.inflow_speed * buffers.ramp(t), jnp.zeros_like(t)])
-    ramping = (kind == Kind.OUTFLOW) & (t < buffers.ramp_time)
-    return jnp.where(ramping[:, None], mean[None, :], u)
+
+    n_rows = max(1, round((buffers.y_upper - buffers.y_lower) / config.dx))
+    row = jnp.clip(jnp.floor((y - buffers.y_lower) / config.dx), 0, n_rows - 1).astype(jnp.int32)
+    strip = (
+        (kind == Kind.FLUID)
+        & (x >= buffers.outflow_start - config.cutoff)
+        & (x < buffers.outflow_start)
+    )
+    weight = strip.astype(u.dtype)
+    count = jax.ops.segment_sum(weight, row, num_segments=n_rows)
+    total = jax.ops.segment_sum(weight[:, None] * state.velocity, row, num_segments=n_rows)
+    mean = total / jnp.maximum(count, 1.0)[:, None]
+    mean = mean.at[:, 0].set(jnp.maximum(mean[:, 0], 0.0))
+    filled = count[row] > 0
+    outflow = (kind == Kind.OUTFLOW) & filled
+    return jnp.where(outflow[:, None], mean[row], u)
 
 
 def buffer_transitions(buffers, state: State, params: Params) -> State:
     """Kind changes at the channel buffers, with slot recycling (fixed capacity).
 
     Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
-    becomes outflow (velocity and pressure frozen from now on); inflow particles past
+    becomes outflow (pressure frozen from now on, velocity from ``buffer_velocity``); inflow
+    particles past
     ``inflow_end`` become fluid, and each spawns a replacement one buffer length upstream in
     a free slot (the i-th crossing particle takes the i-th free slot, so no slot is booked
     twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to the
@@ -335,8 +360,9 @@ def skipped_diagnostics(state: State) -> StepDiagnostics:
     )
 
 
-def health_bits(config: Config, state: State, x_new, u_new, residual) -> Array:
-    """Status bits for non-finite values, escaped particles and an unconverged PPE."""
+def health_bits(config: Config, state: State, x_new, u_new, residual, density_error) -> Array:
+    """Status bits for non-finite values, escaped particles, an unconverged PPE and (when
+    ``config.max_density_error`` > 0) a density error above it."""
     fluid = state.is_fluid
     finite = jnp.all(jnp.where(fluid[:, None], jnp.isfinite(x_new) & jnp.isfinite(u_new), True))
     outside = jnp.zeros((), dtype=bool)
@@ -350,11 +376,15 @@ def health_bits(config: Config, state: State, x_new, u_new, residual) -> Array:
         inside_solid = boundaries.solid_sdf(config.solids, x_new) > 0.5 * config.dx
         outside = outside | jnp.any(fluid & inside_solid)
     cg_failed = ~(residual <= CG_FAIL_FACTOR * config.cg_tol)  # NaN residual counts as failed
-    return (
+    bits = (
         jnp.where(finite, 0, Status.NONFINITE)
         | jnp.where(outside, Status.OUT_OF_DOMAIN, 0)
         | jnp.where(cg_failed, Status.CG_NOT_CONVERGED, 0)
-    ).astype(jnp.int32)
+    )
+    if config.max_density_error > 0:
+        too_far = density_error > config.max_density_error
+        bits = bits | jnp.where(too_far, Status.DENSITY_ERROR, 0)
+    return bits.astype(jnp.int32)
 
 
 def rollout(
@@ -436,3 +466,16 @@ def rollout_checkpointed(
         return x.reshape((-1, *x.shape[2:]))[:n_steps]
 
     return final, jax.tree_util.tree_map(flatten, diags), flatten(taken)
+
+
+def vorticity(config: Config, state: State, params: Params) -> Float[Array, " n"]:
+    """omega = dv/dx - du/dy at every particle from the corrected difference gradient of u
+    (seed Eqs. 3+4 applied to velocity; wall particles carry their wall velocity)."""
+    nbrs = find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, nbrs)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, params)
+    correction = operators.correction_matrix(pairs, volume)
+    gradient = operators.corrected_kernel_gradient(pairs, correction)
+    jac = operators.difference_gradient(pairs, state.velocity, volume, gradient)  # d u_c / d x_a
+    return jnp.where(state.active, jac[:, 1, 0] - jac[:, 0, 1], 0.0)

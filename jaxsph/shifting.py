@@ -28,12 +28,26 @@ def shifting_displacement(
     dt: Float[Array, ""],
     coefficient: Float[Array, ""],
     dx: float,
+    *,
+    taper_radius: float | None = None,
 ) -> Float[Array, "n 2"]:
-    """Xu et al. (2009) shifting vector dr_i for fluid particles (zero for others)."""
-    n_nbrs = jnp.maximum(jnp.sum(pairs.mask, axis=1), 1)
-    rbar = jnp.sum(pairs.dist, axis=1) / n_nbrs
+    """Xu et al. (2009) shifting vector dr_i for fluid particles (zero for others).
+
+    With ``taper_radius`` = r_c, every pair is weighted by t_ij = (1 - (r_ij / r_c)^2)^2, also
+    in the mean distance rbar_i = sum t r / sum t: the displacement is then a continuous
+    (and differentiable) function of the positions. Xu's original sums over the neighbours
+    within the support without weights, so a neighbour entering the support makes rbar and
+    dr_i jump; finite differences of a run then see those jumps (measured: TGV 24 x 24, 23
+    steps, autodiff and FD of dKE/dRe differ 50x with it, agree to 6e-9 without shifting).
+    """
+    if taper_radius is None:
+        taper = pairs.mask.astype(pairs.dist.dtype)
+    else:
+        taper = jnp.where(pairs.mask, (1.0 - (pairs.dist / taper_radius) ** 2) ** 2, 0.0)
+    total = jnp.sum(taper, axis=1)
+    rbar = jnp.sum(taper * pairs.dist, axis=1) / jnp.where(total > 0, total, 1.0)
     safe_dist = jnp.where(pairs.mask, pairs.dist, 1.0)
-    weight = jnp.where(pairs.mask, rbar[:, None] ** 2 / safe_dist**3, 0.0)  # (rbar/r)^2 / r
+    weight = taper * rbar[:, None] ** 2 / safe_dist**3  # t (rbar/r)^2 / r
     direction_sum = jnp.sum(weight[..., None] * pairs.r_ij, axis=1)
     shift = coefficient * speed_scale * dt * direction_sum
     cap = MAX_SHIFT_OVER_DX * dx

@@ -48,6 +48,7 @@ class Status(enum.IntFlag):
     CG_NOT_CONVERGED = 8
     OUT_OF_DOMAIN = 16
     CAPACITY_OVERFLOW = 32
+    DENSITY_ERROR = 64
 
 
 STATUS_ADVICE = {
@@ -60,6 +61,9 @@ STATUS_ADVICE = {
     "raise cg_maxiter or cg_tol",
     Status.OUT_OF_DOMAIN: "a fluid particle left the domain (it crossed a wall)",
     Status.CAPACITY_OVERFLOW: "no free slot for a new particle; raise capacity",
+    Status.DENSITY_ERROR: "a fluid particle's summation density left rho0 by more than "
+    "max_density_error (particles clumped or separated); enable shifting, raise alpha or "
+    "reduce cfl",
 }
 
 
@@ -96,12 +100,16 @@ class Config:
         wall_velocity_model: "proper" (zero velocity on the wall surface, Morris et al. 1997
             extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
         shifting: apply Xu et al. (2009) particle shifting with a Taylor correction.
+        shifting_taper: taper the shifting pair weights smoothly to zero at the support, so
+            the shift is continuous in the positions (for gradients over long horizons).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
         cg_tol: relative residual tolerance of the PPE solve.
         cg_maxiter: iteration budget of the PPE solve.
         precision: "float32" or "float64" for every floating-point array.
+        max_density_error: stop (``Status.DENSITY_ERROR``) when max |rho / rho0 - 1| over the
+            fluid exceeds this (0: no check).
     """
 
     capacity: int
@@ -118,12 +126,14 @@ class Config:
     solids: tuple[AbstractSolid, ...] = ()
     wall_velocity_model: str = "proper"
     shifting: bool = False
+    shifting_taper: bool = False
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
     cg_tol: float = 1e-6
     cg_maxiter: int = 1000
     precision: str = "float64"
+    max_density_error: float = 0.0
 
     def __post_init__(self):
         _check(self.capacity >= 1, "capacity", "an integer >= 1", self.capacity)
@@ -161,6 +171,7 @@ class Config:
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
+        _check(self.max_density_error >= 0, "max_density_error", ">= 0", self.max_density_error)
         for axis in range(DIM):
             length = self.upper[axis] - self.lower[axis]
             _check(length > 0, "upper - lower", "> 0 on every axis", length)

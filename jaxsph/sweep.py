@@ -154,7 +154,13 @@ def sweep(
 def _row(member: Scene, varied: list[str], final, history: dict) -> dict:
     status = int(final.status)
     row = {name: member.values[name] for name in varied}
-    row["status"] = "ok" if status == 0 else failure_message(member.config, final, history)
+    row["status"] = (
+        "ok"
+        if status == 0
+        else failure_message(
+            member.config, final, history, rest_density=float(member.params.density)
+        )
+    )
     row["steps"] = int(final.step)
     row["t_end"] = float(final.time)
     if status == 0:

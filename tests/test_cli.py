@@ -122,6 +122,8 @@ def test_scenes_lists_every_scene_and_parameter(capsys):
             listed[current] = []
         else:
             listed[current].append(line.split()[0])
+    presets = listed.pop("presets (--preset NAME, applied before --set)")
+    assert [line.rstrip(":") for line in presets] == list(scenes.PRESETS)
     assert list(listed) == list(scenes.SCENES)
     for name, spec in scenes.SCENES.items():
         assert listed[name] == [p.name for p in spec.parameters]
@@ -216,3 +218,22 @@ def test_neighbour_overflow_exits_3_and_keeps_a_summary(tmp_path):
     assert "max_neighbors" in summary["status"]
     assert summary["params"]["max_neighbors"] == 8
     assert summary["metrics"] == {}
+
+
+def test_presets_apply_before_the_users_overrides():
+    fast = scenes.SCENES[TGV].resolve({"preset": "fast"})
+    assert fast["preset"] == "fast"
+    for key, value in scenes.PRESETS["fast"].items():
+        assert fast[key] == value
+    mixed = scenes.SCENES[TGV].resolve({"preset": "fast", "precision": "float64"})
+    assert mixed["precision"] == "float64" and mixed["cfl"] == scenes.PRESETS["fast"]["cfl"]
+    assert scenes.SCENES[TGV].resolve({})["preset"] == "balanced"
+    with pytest.raises(scenes.ParameterError, match="parameter 'preset' must be one of"):
+        scenes.SCENES[TGV].resolve({"preset": "ludicrous"})
+
+
+def test_cli_preset_reaches_the_summary(tmp_path, capsys):
+    out = tmp_path / "fast"
+    assert main(["run", TGV, *SMALL, "--preset", "fast", "--quiet", "--out", str(out)]) == 0
+    params = json.loads((out / "summary.json").read_text())["params"]
+    assert params["preset"] == "fast" and params["precision"] == "float32"

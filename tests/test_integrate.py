@@ -125,6 +125,20 @@ def test_simulation_error_keeps_output(tmp_path):
     assert history["status"][-1] & Status.NEIGHBOR_OVERFLOW
 
 
+def test_density_error_threshold_stops_with_the_offending_particle():
+    scene = scenes.build(
+        "taylor-green", {"nx": 16, "t_end": 0.5, "max_density_error": 0.005, "snapshots": 0}
+    )
+    result = driver.simulate(scene, throw=False)
+    history = result.history
+    assert int(result.final.status) == Status.DENSITY_ERROR
+    assert int(result.final.step) < scene.n_steps
+    assert history["density_error"][-1] > 0.005 >= history["density_error"][:-1].max()
+    message = result.summary["status"]
+    assert "max_density_error" in message and "offending particle" in message
+    print(message)
+
+
 def test_free_slip_walls_exert_no_shear():
     """Body-forced channel with free-slip walls accelerates as a plug: u = F t everywhere."""
     scene = scenes.build("poiseuille", {"nx": 10, "t_end": 0.3, "no_slip": "free_slip"})
@@ -145,3 +159,20 @@ def test_api_run_matches_cli_names():
     assert result.summary["metrics"] == reference.summary["metrics"]
     with pytest.raises(jaxsph.ParameterError, match="nx"):
         jaxsph.run("taylor-green", nx=2)
+
+
+def test_vorticity_of_the_taylor_green_field_converges_at_second_order():
+    """u = (-cos kx sin ky, sin kx cos ky), k = 2 pi: omega = dv/dx - du/dy = 2k cos kx cos ky."""
+    from jaxsph.integrate import vorticity
+
+    errors = []
+    for nx in (16, 32):
+        scene = scenes.build("taylor-green", {"nx": nx})
+        omega = np.asarray(vorticity(scene.config, scene.state, scene.params))
+        x = np.asarray(scene.state.position)
+        k = 2 * np.pi
+        exact = 2 * k * np.cos(k * x[:, 0]) * np.cos(k * x[:, 1])
+        errors.append(np.abs(omega - exact).max() / np.abs(exact).max())
+    print(f"vorticity max error / max |omega|: nx 16 {errors[0]:.2e}, nx 32 {errors[1]:.2e}")
+    assert errors[1] < 0.02
+    assert errors[0] / errors[1] > 3.5  # second order: 4

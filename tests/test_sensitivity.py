@@ -129,3 +129,21 @@ def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv):
     assert abs(result["value"] / target - 1) < 1e-4
     assert result["theta"]["re"] == pytest.approx(80.0, rel=0.01)
     assert result["iterations"] < 50
+
+
+def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps():
+    """Xu shifting jumps when a neighbour enters the support; finite differences of a 23-step
+    TGV then disagree with autodiff. The tapered weights make the run continuous again."""
+    rel = {}
+    for taper in (False, True):
+        scene = scenes.build(
+            "taylor-green",
+            {"nx": 24, "t_end": 0.3, "cg_tol": 1e-12, "shifting_taper": taper},
+        )
+        result = sensitivity.gradient(
+            scene, "kinetic_energy_decay", ["re"], fd_check=True, checkpoint="step"
+        )
+        rel[taper] = result["wrt"]["re"]["rel_diff"]
+    print("rel diff: Xu", rel[False], "tapered", rel[True])
+    assert rel[True] < FD_TOLERANCE
+    assert rel[False] > 1e-2

@@ -3,7 +3,14 @@
 from __future__ import annotations
 
 from jaxsph.scenes import cavity, cylinder, poiseuille, taylor_green
-from jaxsph.scenes._spec import Parameter, ParameterError, Scene, SceneSpec, numerics_parameters
+from jaxsph.scenes._spec import (
+    PRESETS,
+    Parameter,
+    ParameterError,
+    Scene,
+    SceneSpec,
+    numerics_parameters,
+)
 
 SCENES: dict[str, SceneSpec] = {
     "taylor-green": SceneSpec(
@@ -52,4 +59,4 @@ def build(name: str, overrides: dict | None = None) -> Scene:
     return spec.build(spec.resolve(overrides))
 
 
-__all__ = ["SCENES", "Parameter", "ParameterError", "Scene", "SceneSpec", "build", "get"]
+__all__ = ["PRESETS", "SCENES", "Parameter", "ParameterError", "Scene", "SceneSpec", "build", "get"]

@@ -22,6 +22,16 @@ VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
 CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
 
 
+# Numerical presets along the measured speed-accuracy trade (experiments/pareto.py; README
+# "Speed and accuracy"): values applied over the defaults, before the user's own overrides.
+# They set numerics only; the resolution (nx, resolution) stays the user's choice.
+PRESETS: dict[str, dict[str, Any]] = {
+    "fast": {"precision": "float32", "cfl": 0.5},
+    "balanced": {},
+    "accurate": {"cfl": 0.125, "cg_tol": 1e-10},
+}
+
+
 class ParameterError(ValueError):
     """A scene parameter is unknown or outside its allowed range."""
 
@@ -137,6 +147,12 @@ def numerics_parameters(
         ),
         Parameter("shifting", shifting, "Xu et al. 2009 particle shifting", bool),
         Parameter("shift_coefficient", 0.2, "shifting coefficient C", float, 0.0, 1.0),
+        Parameter(
+            "shifting_taper",
+            False,
+            "taper shifting weights to 0 at the support (continuous, for gradients)",
+            bool,
+        ),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
         Parameter(
             "cg_tol",
@@ -147,12 +163,34 @@ def numerics_parameters(
             0.1,
         ),
         Parameter("cg_maxiter", 1000, "PPE iteration budget", int, 1, 100_000),
-        Parameter("max_neighbors", 32, "neighbour slots per particle", int, 4, 512),
-        Parameter("cell_capacity", 12, "particle slots per cell of the cell list", int, 2, 512),
+        Parameter(
+            "max_neighbors",
+            0,
+            "neighbour slots per particle (0 = 1.5 pi (support/dx)^2: 32 for the defaults)",
+            int,
+            0,
+            512,
+        ),
+        Parameter(
+            "cell_capacity",
+            0,
+            "particle slots per cell list cell (0 = 1.75 (support/dx)^2: 12 for the defaults)",
+            int,
+            0,
+            512,
+        ),
         Parameter(
             "capacity", 0, "particle slots (0 = exactly the particles needed)", int, 0, 10_000_000
         ),
         Parameter("snapshots", 10, "number of snapshots written over the run", int, 0, 10_000),
+        Parameter(
+            "max_density_error",
+            1.0,
+            "stop when max |rho/rho0 - 1| of the fluid exceeds this (0 = no check)",
+            float,
+            0.0,
+            100.0,
+        ),
     ]
     if no_slip:
         params.append(
@@ -172,6 +210,8 @@ class Scene:
         n_steps: number of steps to reach ``values['t_end']``.
         dt_limits: the advective and viscous time-step limits that set dt.
         metrics: ``metrics(initial, final, history) -> dict``, the headline numbers.
+        geometry: scene-specific geometry for post-processing and plots (cylinder: centre,
+            radius, channel length and width).
     """
 
     name: str
@@ -182,6 +222,7 @@ class Scene:
     n_steps: int
     dt_limits: dict
     metrics: Callable[[State, State, dict], dict]
+    geometry: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -192,10 +233,19 @@ class SceneSpec:
     build: Callable[[dict], Scene]
 
     def resolve(self, overrides: dict | None = None) -> dict:
-        """Defaults updated with validated ``overrides``; unknown names are errors."""
+        """Defaults, then the preset's values (``overrides["preset"]``, default "balanced"),
+        then the validated ``overrides``; unknown names are errors."""
         by_name = {p.name: p for p in self.parameters}
         values = {p.name: p.default for p in self.parameters}
-        for key, raw in (overrides or {}).items():
+        overrides = dict(overrides or {})
+        preset = str(overrides.pop("preset", "balanced")).strip()
+        if preset not in PRESETS:
+            raise ParameterError(
+                f"parameter 'preset' must be one of {', '.join(PRESETS)}; got {preset!r}"
+            )
+        values.update({k: v for k, v in PRESETS[preset].items() if k in by_name})
+        values["preset"] = preset
+        for key, raw in overrides.items():
             if key not in by_name:
                 known = ", ".join(sorted(by_name))
                 raise ParameterError(
@@ -268,23 +318,47 @@ def support_radius(values: dict, dx: float) -> float:
     return KERNELS[values["kernel"]].support * values["h_over_dx"] * dx
 
 
+def auto_max_neighbors(support_over_dx: float) -> int:
+    """Neighbour slots: 1.5x the pi (support/dx)^2 particles of a full support disc, rounded
+    up to a multiple of 4 (32 for Wendland C2 at h/dx 1.3, 72 for the quintic spline)."""
+    return 4 * math.ceil(1.5 * math.pi * support_over_dx**2 / 4 - 1e-9)
+
+
+def auto_cell_capacity(support_over_dx: float) -> int:
+    """Cell slots: 1.75x the (support/dx)^2 particles of a cell of side one support
+    (12 for Wendland C2 at h/dx 1.3, 27 for the quintic spline)."""
+    return math.ceil(1.75 * support_over_dx**2 - 1e-9)
+
+
 def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
     """Config from the shared numerical parameters plus scene geometry ``kwargs``."""
     cg_tol = values["cg_tol"] or (1e-8 if values["precision"] == "float64" else 1e-4)
+    cutoff = support_radius(values, dx)
+    for axis, periodic in enumerate(kwargs.get("periodic", ())):
+        length = kwargs["upper"][axis] - kwargs["lower"][axis]
+        if periodic and length < 3 * cutoff * (1 - 1e-12):
+            raise ParameterError(
+                f"parameters 'kernel' = {values['kernel']} and 'h_over_dx' = "
+                f"{values['h_over_dx']:g} give a support of {cutoff / dx:.3g} dx, but a periodic "
+                f"side of {length / dx:.0f} particles must hold 3 supports: raise the particle "
+                f"count to >= {math.ceil(3 * cutoff / dx - 1e-9)} per side or lower 'h_over_dx'"
+            )
     return Config(
         capacity=capacity,
         dx=dx,
         h_over_dx=values["h_over_dx"],
         kernel=KERNELS[values["kernel"]],
-        max_neighbors=values["max_neighbors"],
-        cell_capacity=values["cell_capacity"],
+        max_neighbors=values["max_neighbors"] or auto_max_neighbors(cutoff / dx),
+        cell_capacity=values["cell_capacity"] or auto_cell_capacity(cutoff / dx),
         gradient_model=values["gradient_model"],
         laplacian_renormalised=values["laplacian_renormalised"],
         wall_velocity_model=values.get("no_slip", "proper"),
         shifting=values["shifting"],
+        shifting_taper=values["shifting_taper"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         precision=values["precision"],
+        max_density_error=values["max_density_error"],
         **kwargs,
     )
 

@@ -171,7 +171,7 @@ def build(values: dict) -> Scene:
     )
     geometry = {"center": center, "radius": radius, "length": length, "width": width}
     score = functools.partial(metrics, geometry=geometry, config=config, values=values)
-    return Scene("cylinder", values, config, params, state, n_steps, limits, score)
+    return Scene("cylinder", values, config, params, state, n_steps, limits, score, geometry)
 
 
 def _param_error(name, allowed):

@@ -1,0 +1,143 @@
+"""Stability matrix (issue #6): which settings run to the end and which stop, with what
+diagnostic, at which step.
+
+One factor at a time around a base configuration, plus the extremes: Re, alpha, shifting,
+gradient model, precision, time-step factor, resolution and kernel, for the Taylor-Green
+vortex (nx 32, t = 1; Re 1 to t = 0.1 because of its viscous time step) and the cylinder
+(D/dx 6 to 10, short channel, t = 20). Every run uses ``throw=False``; a run either ends
+``ok`` or its summary carries the diagnosed stop. Writes experiments/results/stability.csv and
+prints a Markdown table.
+
+    python experiments/stability_matrix.py            # all (~30 min on 2 cores)
+    python experiments/stability_matrix.py --only taylor-green
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import pathlib
+import time
+
+import numpy as np
+
+import jaxsph
+
+RESULTS = pathlib.Path(__file__).parent / "results"
+TGV = {"nx": 32, "t_end": 1.0, "snapshots": 0}
+CYL = {
+    "resolution": 6,
+    "upstream": 3.0,
+    "downstream": 8.0,
+    "width": 6.0,
+    "t_end": 20.0,
+    "snapshots": 0,
+    "re": 100.0,
+}
+
+
+def tgv_cases():
+    yield {}
+    for re in (1.0, 10.0, 1000.0, 1e4, 1e5):
+        yield {"re": re, **({"t_end": 0.1} if re < 10 else {})}
+    for alpha in (0.01, 0.1, 1.0):
+        yield {"alpha": alpha}
+    for model in ("sum", "difference", "blend"):
+        yield {"gradient_model": model}
+        yield {"gradient_model": model, "shifting": False}
+    yield {"shifting": False}
+    yield {"shift_coefficient": 1.0}
+    for cfl in (0.5, 1.0):
+        yield {"cfl": cfl}
+        yield {"cfl": cfl, "precision": "float32"}
+    yield {"precision": "float32"}
+    yield {"precision": "float32", "re": 1e4}
+    for kernel in ("cubic_spline", "quintic_spline"):
+        yield {"kernel": kernel}
+    yield {"h_over_dx": 1.0}
+    yield {"h_over_dx": 2.0, "max_neighbors": 64}
+    yield {"nx": 8}
+    yield {"nx": 100}
+    yield {"re": 1e4, "shifting": False, "gradient_model": "sum"}
+
+
+def cylinder_cases():
+    yield {}
+    yield {"re": 20.0}
+    yield {"re": 1000.0}
+    yield {"gradient_model": "sum", "shifting": False}
+    yield {"gradient_model": "sum"}
+    yield {"gradient_model": "difference"}
+    yield {"shifting": False}
+    yield {"alpha": 0.1}
+    yield {"no_slip": "pseudo"}
+    yield {"precision": "float32"}
+    yield {"cfl": 0.5}
+    yield {"resolution": 5}
+    yield {"resolution": 10}
+
+
+def run(scene: str, base: dict, case: dict) -> dict:
+    start = time.perf_counter()
+    try:
+        result = jaxsph.run(scene, throw=False, **{**base, **case})
+    except jaxsph.ParameterError as err:
+        return {"scene": scene, "case": _label(case), "status": f"refused: {err}"}
+    s = result.summary
+    history = result.history
+    return {
+        "scene": scene,
+        "case": _label(case),
+        "particles": s["particles"],
+        "steps": s["steps"],
+        "planned_steps": result.scene.n_steps,
+        "t_end": round(s["t_end"], 4),
+        "status": s["status"],
+        "density_error_max": s["density_error_max"],
+        "cg_residual_max": s["cg_residual_max"],
+        "max_speed_max": float(np.max(history["max_speed"])),
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
+
+
+def _label(case: dict) -> str:
+    return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in case.items())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("taylor-green", "cylinder"))
+    args = parser.parse_args()
+    plan = []
+    if args.only in (None, "taylor-green"):
+        plan += [("taylor-green", TGV, c) for c in tgv_cases()]
+    if args.only in (None, "cylinder"):
+        plan += [("cylinder", CYL, c) for c in cylinder_cases()]
+    rows = []
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / (f"stability_{args.only}.csv" if args.only else "stability.csv")
+    for scene, base, case in plan:
+        rows.append(run(scene, base, case))
+        print(rows[-1], flush=True)
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(rows)
+    print("\n| scene | case (vs base) | steps | status | max density error | max CG residual |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        ok = r["status"] == "ok"
+        steps = f"{r.get('steps', '-')}/{r.get('planned_steps', '-')}"
+        density = r.get("density_error_max", math.nan)
+        cg = r.get("cg_residual_max", math.nan)
+        print(
+            f"| {r['scene']} | {r['case'] or 'base'} | {steps} | "
+            f"{'ok' if ok else r['status']} | {density:.2g} | {cg:.2g} |"
+        )
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,40 @@
+"""``jaxsph bench``: the table has every phase and a converged PPE; bad input exits 2 before
+anything compiles. (Benchmarks are never timed tests: nothing here asserts a speed.)"""
+
+import json
+
+import pytest
+
+from jaxsph.cli import EXIT_BAD_INPUT, main
+
+
+def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert (
+        main(["bench", "--n", "144", "--precision", "float64", "--repeats", "1", "--out", str(out)])
+        == 0
+    )
+    (row,) = json.loads((out / "bench.json").read_text())
+    assert row["particles"] == 144 and row["precision"] == "float64"
+    for key in ("step_ms", "neighbors_ms", "operators_ms", "ppe_ms", "shifting_ms", "compile_s"):
+        assert row[key] > 0, key
+    # the phases are parts of the step (up to timing noise of separately jitted pieces)
+    assert row["neighbors_ms"] + row["ppe_ms"] < 2 * row["step_ms"]
+    assert row["cg_residual"] <= 10 * row["cg_tol"]
+    assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
+    table = (out / "bench.md").read_text().splitlines()
+    assert table[0].startswith("| N | precision | step ms") and len(table) == 3
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--n", "10"], "--n must be in"),
+        (["--scene", "poiseuille"], "--scene must be one of"),
+        (["--repeats", "0"], "--repeats must be in"),
+        (["--set", "kernel=gauss"], "parameter 'kernel' must be"),
+    ],
+)
+def test_bench_bad_input_exits_2(args, message, capsys):
+    assert main(["bench", *args]) == EXIT_BAD_INPUT
+    assert message in capsys.readouterr().err
