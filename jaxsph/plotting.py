@@ -29,7 +29,8 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     wake_ref = reference / "wake_length.csv"
     if wake_ref.exists():
         for r in _read_csv(wake_ref):
-            ax_l.plot(float(r["Re"]), float(r["L_over_D"]), "k^", ms=5, alpha=0.6)
+            if r["Re"] and r["L_over_D"]:  # the file also lists entries without a value
+                ax_l.plot(float(r["Re"]), float(r["L_over_D"]), "k^", ms=5, alpha=0.6)
     st_ref = reference / "strouhal_williamson.csv"
     if st_ref.exists():
         re_w = np.linspace(50, 180, 100)
