@@ -97,8 +97,9 @@ def bench_case(
         div = operators.divergence(pairs, state.velocity, volume, grad_kernel)
         return pairs, volume, coeff, div
 
-    t_ops = median_time(jax.jit(kernel_sums), state.position, repeats=repeats)
-    pairs, volume, coeff, div = jax.jit(kernel_sums)(state.position)
+    kernel_sums = jax.jit(kernel_sums)
+    t_ops = median_time(kernel_sums, state.position, repeats=repeats)
+    pairs, volume, coeff, div = kernel_sums(state.position)
     fluid = state.is_fluid
     source = params.density / params.dt * div
 

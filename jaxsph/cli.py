@@ -109,8 +109,6 @@ def cmd_grad(args) -> int:
         raise ParameterError("--wrt expects PARAM[,PARAM...]")
     if not 0 < args.fd_step < 1:
         raise ParameterError(f"--fd-step must be in (0, 1); got {args.fd_step}")
-    sensitivity.check_parameters(scene, wrt)
-    sensitivity.check_output(scene, args.of)
     start = time.perf_counter()
     result = sensitivity.gradient(
         scene,

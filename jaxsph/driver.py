@@ -198,11 +198,7 @@ def simulate(
     history = _concatenate(records)
 
     status = int(state.status)
-    message = (
-        "ok"
-        if status == 0
-        else failure_message(scene.config, state, history, rest_density=float(scene.params.density))
-    )
+    message = status_message(scene, state, history)
     metrics = scene.metrics(scene.state, state, history) if status == 0 else {}
     summary = {
         "scene": scene.name,
@@ -238,6 +234,13 @@ def simulate(
     if status and throw:
         raise SimulationError(message, result)
     return result
+
+
+def status_message(scene: Scene, state: State, history: dict[str, np.ndarray]) -> str:
+    """ "ok" for a healthy final state, else ``failure_message`` for it."""
+    if int(state.status) == 0:
+        return "ok"
+    return failure_message(scene.config, state, history, rest_density=float(scene.params.density))
 
 
 def failure_message(

@@ -300,11 +300,10 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
 
     Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
     becomes outflow (pressure frozen from now on, velocity from ``buffer_velocity``); inflow
-    particles past
-    ``inflow_end`` become fluid, and each spawns a replacement one buffer length upstream in
-    a free slot (the i-th crossing particle takes the i-th free slot, so no slot is booked
-    twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to the
-    profile at the new time.
+    particles past ``inflow_end`` become fluid, and each spawns a replacement one buffer length
+    upstream in a free slot (the i-th crossing particle takes the i-th free slot, so no slot is
+    booked twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to
+    the profile at the new time.
     """
     x, kind = state.position, state.kind
     n = kind.shape[0]

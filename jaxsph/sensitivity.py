@@ -101,19 +101,18 @@ def _cylinder_outputs(scene, initial, final, diags, params) -> dict:
 
 _SCENE_OUTPUTS = {"taylor-green": _taylor_green_outputs, "cylinder": _cylinder_outputs}
 OUTPUTS = {
-    name: ("kinetic_energy",)
-    + {
-        "taylor-green": ("kinetic_energy_decay", "kinetic_energy_rel_error"),
-        "cylinder": (
-            "cd_mean",
-            "cd_pressure_mean",
-            "cd_viscous_mean",
-            "cl_mean",
-            "cl_rms",
-            "strouhal",
-        ),
-    }.get(name, ())
-    for name in ("taylor-green", "poiseuille", "lid-driven-cavity", "cylinder")
+    "taylor-green": ("kinetic_energy", "kinetic_energy_decay", "kinetic_energy_rel_error"),
+    "poiseuille": ("kinetic_energy",),
+    "lid-driven-cavity": ("kinetic_energy",),
+    "cylinder": (
+        "kinetic_energy",
+        "cd_mean",
+        "cd_pressure_mean",
+        "cd_viscous_mean",
+        "cl_mean",
+        "cl_rms",
+        "strouhal",
+    ),
 }
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsph import scenes
-from jaxsph.driver import chunk_plan, failure_message, history_dict, plain_value
+from jaxsph.driver import chunk_plan, history_dict, plain_value, status_message
 from jaxsph.integrate import rollout
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import ParameterError, Scene
@@ -154,13 +154,7 @@ def sweep(
 def _row(member: Scene, varied: list[str], final, history: dict) -> dict:
     status = int(final.status)
     row = {name: member.values[name] for name in varied}
-    row["status"] = (
-        "ok"
-        if status == 0
-        else failure_message(
-            member.config, final, history, rest_density=float(member.params.density)
-        )
-    )
+    row["status"] = status_message(member, final, history)
     row["steps"] = int(final.step)
     row["t_end"] = float(final.time)
     if status == 0:
