@@ -8,6 +8,10 @@ present). Members run one after another; the vmapped sweep is issue #4.
 
     python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
     python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 5 up, 12 down, 10 wide
+    python experiments/cylinder_sweep.py --re 50 60 80 100 120 150 --resolution 6 \
+        --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6
+    python experiments/cylinder_sweep.py --replot experiments/results/cylinder_{sweep,dx6}.csv \
+        --name cylinder_validation
 """
 
 from __future__ import annotations
@@ -47,6 +51,15 @@ def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
     return row
 
 
+def _numeric(row: dict) -> dict:
+    """A CSV row with the plotted columns as numbers (empty: None)."""
+    out = dict(row)
+    for key in ("re", "wake_length_over_d", "strouhal"):
+        out[key] = float(row[key]) if row[key] else None
+    out["resolution"] = int(row["resolution"])
+    return out
+
+
 def plot(rows: list[dict], out: pathlib.Path) -> None:
     from jaxsph import plotting
 
@@ -64,13 +77,23 @@ def main() -> None:
         "--width", type=float, default=10.0, help="channel width (blockage 1/width)"
     )
     parser.add_argument("--quick", action="store_true", help="D/dx 6, short channel, short runs")
+    parser.add_argument("--name", default="cylinder_sweep", help="results file name (no suffix)")
+    parser.add_argument(
+        "--replot", type=pathlib.Path, nargs="+", help="plot the rows of these CSVs together"
+    )
     args = parser.parse_args()
+    if args.replot:
+        rows = [_numeric(r) for path in args.replot for r in csv.DictReader(path.open())]
+        out = RESULTS / f"{args.name}.png"
+        plot(rows, out)
+        print(f"wrote {out}")
+        return
     extra = {"upstream": args.upstream, "downstream": args.downstream, "width": args.width}
     if args.quick:
         args.resolution = [6]
         extra = {"upstream": 3.0, "downstream": 6.0, "width": 6.0}
     RESULTS.mkdir(exist_ok=True)
-    path = RESULTS / ("cylinder_sweep_quick.csv" if args.quick else "cylinder_sweep.csv")
+    path = RESULTS / (f"{args.name}_quick.csv" if args.quick else f"{args.name}.csv")
     rows = []
     for resolution in args.resolution:
         for no_slip in args.no_slip:

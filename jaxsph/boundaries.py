@@ -14,7 +14,13 @@ floor on d_i bounds beta (Morris et al. cap it at 1.5; a floor at the first latt
 exact for every lattice-aligned fluid particle and still bounded by 1 + 2 support/dx).
 The *pseudo* no-slip model uses beta = 1 (the wall particles simply carry the wall velocity,
 which places the zero-velocity point at the wall particles, half a spacing behind the surface);
-*free slip* drops the wall particles from the viscous sum.
+*free slip* drops the wall particles from the viscous sum, and the wall particles carry the
+tangential part of the fluid velocity around them (``free_slip_velocity``), so that velocity
+gradients (divergence, the PPE's strain term, the Taylor correction of shifting) see no shear
+at the wall. Wall particles at rest there would act as a no-slip wall in those operators: the
+first fluid row along a free-slip channel side then gained speed step after step (measured:
+2.2-2.8 U at the outflow end of the cylinder channel, Re 100, D/dx 6, against 1.5-1.7 U with
+the tangential wall velocity or periodic sides).
 
 The pressure Poisson equation couples fluid particles only (no flux through the wall: a
 discrete homogeneous Neumann condition); wall particles then receive the pressure extrapolated
@@ -143,6 +149,23 @@ def no_slip_factor(
     return 1.0 + jnp.maximum(wall_depth, 0.0) / d_i
 
 
+def free_slip_velocity(
+    pairs, velocity: Float[Array, "n 2"], is_fluid, normal: Float[Array, "n 2"]
+) -> tuple[Float[Array, "n 2"], Array]:
+    """Shepard average of the fluid velocity around each particle with its component along
+    ``normal`` (the wall's unit normal there) removed: the velocity of a free-slip wall
+    particle, u_w = u~ - (u~ . n) n, u~ = sum_f u_f W_wf / sum_f W_wf.
+
+    Returns (u_w, has_fluid): particles without fluid neighbours have has_fluid False.
+    """
+    w = pairs.w * pairs.gather(is_fluid)
+    norm = jnp.sum(w, axis=1)
+    has_fluid = norm > 0
+    safe = jnp.where(has_fluid, norm, 1.0)
+    mean = jnp.sum(w[..., None] * pairs.gather(velocity), axis=1) / safe[:, None]
+    return mean - jnp.sum(mean * normal, axis=-1, keepdims=True) * normal, has_fluid
+
+
 def extrapolate_wall_pressure(
     pairs,
     pressure: Float[Array, " n"],
@@ -177,9 +200,14 @@ class ChannelBuffers:
     ``U(t) profile(y)`` (Dirichlet velocity) and get the pressure extrapolated from the fluid
     (Neumann); one crossing ``x = inflow_end`` becomes fluid and spawns a replacement one
     buffer length upstream into a free slot. Outflow buffer ``[outflow_start, outflow_end)``:
-    fluid crossing ``outflow_start`` freezes its pressure (a Dirichlet value of the PPE) and
-    moves with the row-wise mean velocity of the fluid just upstream (zero gradient,
-    ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed.
+    fluid crossing ``outflow_start`` takes the reference pressure 0 (a Dirichlet value of the
+    PPE) and moves with the row-wise mean velocity of the fluid just upstream (zero gradient,
+    ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed. Pressures frozen at
+    crossing (the seed's outflow) take the PPE's reference from the fluid's own past values, and
+    its level ratchets up: measured at Re 100, D/dx 6 (`jaxsph run cylinder --set re=100 --set
+    resolution=6 --set t_end=80`), the mean outflow pressure rose from 0.7 to 11.7 and, through
+    the momentum-exchange force's sensitivity to a constant pressure, the mean Cd per 10 D/U
+    from 2.2 to 4.1; with the reference 0 it stays at 2.07 +- 0.01 over t = 50-80.
 
     Attributes:
         inflow_start, inflow_end, outflow_start, outflow_end: buffer limits in x.

@@ -1,10 +1,11 @@
 """The stabilised ISPH step (projection method; Cummins & Rudman 1999, Asai et al. 2012).
 
 One step, drift-kick-drift, for fluid particles (walls keep their positions and prescribed
-velocities):
+velocities, free-slip walls the tangential velocity of the fluid around them):
 
 0. drift ``x^{n+1/2} = x^n + dt/2 u^n``; neighbour list at x^{n+1/2} (the only one built per
-   step); optional particle shifting (Xu et al. 2009) with a Taylor correction of u^n and p;
+   step); free-slip wall particles take the fluid's tangential velocity; optional particle
+   shifting (Xu et al. 2009) with a Taylor correction of u^n and p;
 1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
    configured no-slip model);
 2. pressure (seed Eq. 1) at x^{n+1/2}:
@@ -108,6 +109,20 @@ def viscous_pair_terms(config: Config, state: State, pairs, lap_coeff, params, w
     return params.viscosity * lap_coeff[..., None] * du
 
 
+def body_reference_pressure(state: State, pairs, pressure, body_j):
+    """Mean pressure of a body's particles over the fluid-body pairs (their pressure is
+    extrapolated from the fluid): the constant subtracted before the momentum exchange.
+
+    A constant pressure exerts no net force on a closed body, but the discrete exchange sum over
+    disordered particles does not vanish for it: measured at Re 100, D/dx 6, t = 30-31, 0.03-0.27
+    in Cd and up to 0.11 in Cl per unit of pressure offset. Measured from p minus this mean, the
+    force does not depend on the level of the PPE's pressure.
+    """
+    sel = body_j & state.is_fluid[:, None]
+    total = jnp.sum(jnp.where(sel, pairs.gather(pressure), 0.0))
+    return total / jnp.maximum(jnp.sum(sel), 1)
+
+
 def body_force(state: State, terms, body_j):
     """Force on a body: minus the sum over fluid i of m_i times its acceleration terms from the
     body's particles (Newton's third law for pair forces)."""
@@ -163,6 +178,8 @@ def make_step(config: Config):
         state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_half))
         nbrs = find_neighbors(config, state.position, active)
         pairs = operators.pair_geometry(config, state.position, nbrs)
+        if config.free_slip_solids:
+            state = eqx.tree_at(lambda s: s.velocity, state, free_slip_walls(config, state, pairs))
 
         if config.shifting:
             state = shift_particles(config, state, pairs, params)
@@ -225,8 +242,11 @@ def make_step(config: Config):
             wall_j, _, owner = walls
             body_j = wall_j & (owner == config.force_solid)
             # momentum exchange with the body: the antisymmetric sum-model pair force, whose
-            # continuum limit is the surface integral of p n whatever the gradient model
-            exchange = operators.sum_pressure_pair_terms(pairs, p, rho_model, state.mass)
+            # continuum limit is the surface integral of p n whatever the gradient model,
+            # evaluated with the pressure relative to the body's mean
+            exchange = operators.sum_pressure_pair_terms(
+                pairs, p - body_reference_pressure(state, pairs, p, body_j), rho_model, state.mass
+            )
             f_pressure = body_force(state, exchange, body_j)
             f_viscous = body_force(state, visc_terms, body_j)
 
@@ -261,6 +281,23 @@ def make_step(config: Config):
         return new, diag
 
     return step
+
+
+def free_slip_walls(config: Config, state: State, pairs):
+    """Velocities with the particles of free-slip solids moving tangentially with the fluid
+    around them (``boundaries.free_slip_velocity``; normal from the gradient of the solid's
+    signed distance)."""
+    sdfs = [solid.sdf(state.position) for solid in config.solids]
+    owner = boundaries.solid_owner(config.solids, sdfs)
+    velocity = state.velocity
+    for k in config.free_slip_solids:
+        normal = jax.vmap(jax.grad(config.solids[k].sdf))(state.position)
+        u_wall, has_fluid = boundaries.free_slip_velocity(
+            pairs, state.velocity, state.is_fluid, normal
+        )
+        own = state.is_wall & (owner == k) & has_fluid
+        velocity = jnp.where(own[:, None], u_wall, velocity)
+    return velocity
 
 
 def buffer_velocity(config: Config, state: State, params: Params):
@@ -299,7 +336,7 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
     """Kind changes at the channel buffers, with slot recycling (fixed capacity).
 
     Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
-    becomes outflow (pressure frozen from now on, velocity from ``buffer_velocity``); inflow
+    becomes outflow (reference pressure 0 from now on, velocity from ``buffer_velocity``); inflow
     particles past ``inflow_end`` become fluid, and each spawns a replacement one buffer length
     upstream in a free slot (the i-th crossing particle takes the i-th free slot, so no slot is
     booked twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to
@@ -324,7 +361,7 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
     spawn_x = x[src] - jnp.asarray([length, 0.0], dtype=x.dtype)[None, :]
     x = jnp.where(take[:, None], spawn_x, x)  # freed slots stay put: inactive is masked out
     kind = jnp.where(take, Kind.INFLOW, kind)
-    pressure = jnp.where(take, state.pressure[src], jnp.where(freed, 0.0, state.pressure))
+    pressure = jnp.where(take, state.pressure[src], jnp.where(freed | leaving, 0.0, state.pressure))
     inflow = kind == Kind.INFLOW
     u_in = buffers.inflow_velocity(x[:, 1], state.time, params.inflow_speed)
     velocity = jnp.where(inflow[:, None], u_in, jnp.where(freed[:, None], 0.0, state.velocity))

@@ -13,8 +13,8 @@ Sign convention and symmetry: row i is multiplied by ``-V_i``, giving
 a weighted graph Laplacian whose entries are exactly symmetric, hence symmetric positive
 semi-definite. Rows that are not unknowns (inactive slots; wall and inflow particles, which the
 step leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are
-the identity with zero right-hand side. Dirichlet particles (the outflow buffer's frozen
-pressure) are identity rows too; their couplings move to the right-hand side. Without any
+the identity with zero right-hand side. Dirichlet particles (the outflow buffer's reference
+pressure 0) are identity rows too; their couplings move to the right-hand side. Without any
 Dirichlet particle (periodic or closed boxes) the
 constant null space is removed by adding ``eps * 1 1^T / n`` over the unknowns and projecting
 the source to zero mean: the regularised operator is SPD and its solution is the zero-mean

@@ -210,6 +210,15 @@ class Config:
     def has_walls(self) -> bool:
         return len(self.solids) > 0
 
+    @property
+    def free_slip_solids(self) -> tuple[int, ...]:
+        """Indices of the solids whose wall-velocity model is free slip."""
+        return tuple(
+            k
+            for k, solid in enumerate(self.solids)
+            if (solid.model or self.wall_velocity_model) == "free_slip"
+        )
+
 
 def _check(ok: bool, name: str, allowed: str, value) -> None:
     if not ok:

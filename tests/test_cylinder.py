@@ -105,6 +105,8 @@ def test_buffer_transitions_recycle_each_free_slot_once():
     np.testing.assert_allclose(out.position[3], [-0.9, 0.2])
     np.testing.assert_allclose(out.position[4], [-0.8, 0.7])
     np.testing.assert_allclose(out.velocity[3], [1.0, 0.0])
+    # fluid entering the outflow buffer takes the reference pressure (the PPE's Dirichlet 0)
+    assert float(out.pressure[5]) == 0.0
     assert int(out.status) == 0
     # three crossings but only two free slots: capacity overflow is reported
     crowded = eqx.tree_at(lambda s: s.position, state, state.position.at[1, 0].set(0.05))

@@ -151,6 +151,19 @@ def test_free_slip_walls_exert_no_shear():
     assert np.max(np.abs(u[:, 1])) < 3e-3 * expected
 
 
+def test_free_slip_walls_keep_a_shifted_plug_flow_uniform():
+    """With shifting the fluid rows near the walls are displaced as they slide over the wall
+    lattice; the Taylor correction u += (delta r . grad) u must then see no shear at a
+    free-slip wall (wall particles at rest would make the first row gain speed)."""
+    overrides = {"nx": 10, "t_end": 0.3, "no_slip": "free_slip", "shifting": True}
+    result = driver.simulate(scenes.build("poiseuille", overrides))
+    fluid = np.asarray(result.final.is_fluid)
+    u = np.asarray(result.final.velocity)[fluid]
+    expected = float(result.scene.params.body_force[0]) * float(result.final.time)
+    # measured 2.6e-6; with the wall particles at rest 1.5e-4
+    np.testing.assert_allclose(u[:, 0], expected, rtol=2e-5)
+
+
 def test_api_run_matches_cli_names():
     import jaxsph
 
