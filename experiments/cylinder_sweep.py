@@ -102,7 +102,7 @@ def main() -> None:
                 rows.append(row)
                 print(
                     {
-                        k: row[k]
+                        k: row.get(k)
                         for k in (
                             "re",
                             "resolution",

@@ -116,7 +116,10 @@ def test_buffer_transitions_recycle_each_free_slot_once():
 def test_low_reynolds_flow_is_steady_and_symmetric():
     scene = scenes.build("cylinder", {**SMALL, "t_end": 6.0, "ramp_time": 1.0})
     m = driver.simulate(scene).summary["metrics"]
-    print("cylinder Re 5, D/dx 6:", {k: m[k] for k in ("cd_mean", "cl_mean", "cl_amplitude")})
+    keys = ("cd_mean", "cd_momentum_balance", "cl_mean", "cl_amplitude")
+    print("cylinder Re 5, D/dx 6:", {k: m[k] for k in keys})
     assert m["regime"] == "steady"
     assert abs(m["cl_mean"]) < 0.01 * m["cd_mean"]
-    assert m["cd_mean"] > 0
+    # two independent drags: momentum exchange with the body and the channel's momentum balance
+    # (measured 8.10 and 7.17 in this short, confined channel)
+    assert abs(m["cd_momentum_balance"] / m["cd_mean"] - 1) < 0.2
