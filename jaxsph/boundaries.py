@@ -201,13 +201,13 @@ class ChannelBuffers:
     (Neumann); one crossing ``x = inflow_end`` becomes fluid and spawns a replacement one
     buffer length upstream into a free slot. Outflow buffer ``[outflow_start, outflow_end)``:
     fluid crossing ``outflow_start`` takes the reference pressure 0 (a Dirichlet value of the
-    PPE) and moves with the row-wise mean velocity of the fluid just upstream (zero gradient,
-    ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed. Pressures frozen at
-    crossing (the seed's outflow) take the PPE's reference from the fluid's own past values, and
-    its level ratchets up: measured at Re 100, D/dx 6 (`jaxsph run cylinder --set re=100 --set
-    resolution=6 --set t_end=80`), the mean outflow pressure rose from 0.7 to 11.7 and, through
-    the momentum-exchange force's sensitivity to a constant pressure, the mean Cd per 10 D/U
-    from 2.2 to 4.1; with the reference 0 it stays at 2.07 +- 0.01 over t = 50-80.
+    PPE) and moves along x with the row-wise mean u_x of the fluid just upstream (zero
+    gradient, ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed. Pressures
+    frozen at crossing (the seed's outflow) take the PPE's reference from the fluid's own past
+    values, and its level ratchets up: measured at Re 100, D/dx 6 (``python
+    experiments/cylinder_drift.py``), the mean outflow pressure rose from 0.7 to 11.7 and,
+    through the momentum-exchange force's sensitivity to a constant pressure, the mean Cd per
+    10 D/U from 2.2 to 4.1; with the reference 0 it stays at 2.03-2.11 over t = 40-80.
 
     Attributes:
         inflow_start, inflow_end, outflow_start, outflow_end: buffer limits in x.

@@ -303,12 +303,14 @@ def free_slip_walls(config: Config, state: State, pairs):
 def buffer_velocity(config: Config, state: State, params: Params):
     """Velocities of buffer particles at the start of a step.
 
-    Inflow: the prescribed profile. Outflow: zero-gradient in x, row by row: each outflow
-    particle moves with the mean velocity of the fluid in its row (height dx) of the strip one
-    kernel support upstream of ``outflow_start``, with u_x >= 0 so that nothing flows back in
-    (a row without fluid keeps its velocity). Velocities frozen at crossing, the alternative,
-    let the slow particles of a wake be overtaken inside the buffer and pile up until the cell
-    list overflows (measured: every Re >= 70 run at D/dx 6 stopped so at t ~ 25-29 D/U).
+    Inflow: the prescribed profile. Outflow: zero-gradient in x, row by row, parallel to the
+    axis: each outflow particle moves with (max(<u_x>, 0), 0), <u_x> the mean of the fluid in
+    its row (height dx) of the strip one kernel support upstream of ``outflow_start`` (a row
+    without fluid keeps its velocity). Velocities frozen at crossing, the alternative, let the
+    slow particles of a wake be overtaken inside the buffer and pile up until the cell list
+    overflows (measured: every Re >= 70 run at D/dx 6 stopped so at t ~ 25-29 D/U). The row
+    mean of u_y was tried too: rows moving towards each other piled up in one cell (pseudo
+    no-slip, Re 80, D/dx 6: 13 outflow particles at t = 28); with u_y = 0 the run ends healthy.
     """
     buffers = config.buffers
     kind, x, y, t = state.kind, state.position[:, 0], state.position[:, 1], state.time
@@ -326,7 +328,7 @@ def buffer_velocity(config: Config, state: State, params: Params):
     count = jax.ops.segment_sum(weight, row, num_segments=n_rows)
     total = jax.ops.segment_sum(weight[:, None] * state.velocity, row, num_segments=n_rows)
     mean = total / jnp.maximum(count, 1.0)[:, None]
-    mean = mean.at[:, 0].set(jnp.maximum(mean[:, 0], 0.0))
+    mean = jnp.stack([jnp.maximum(mean[:, 0], 0.0), jnp.zeros_like(mean[:, 1])], axis=1)
     filled = count[row] > 0
     outflow = (kind == Kind.OUTFLOW) & filled
     return jnp.where(outflow[:, None], mean[row], u)

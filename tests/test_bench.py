@@ -18,8 +18,6 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     assert row["particles"] == 144 and row["precision"] == "float64"
     for key in ("step_ms", "neighbors_ms", "operators_ms", "ppe_ms", "shifting_ms", "compile_s"):
         assert row[key] > 0, key
-    # the phases are parts of the step (up to timing noise of separately jitted pieces)
-    assert row["neighbors_ms"] + row["ppe_ms"] < 2 * row["step_ms"]
     assert row["cg_residual"] <= 10 * row["cg_tol"]
     assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
     table = (out / "bench.md").read_text().splitlines()

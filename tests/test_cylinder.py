@@ -8,7 +8,7 @@ import pytest
 
 from jaxsph import driver, scenes
 from jaxsph.boundaries import ChannelBuffers
-from jaxsph.integrate import buffer_transitions, rollout
+from jaxsph.integrate import buffer_transitions, buffer_velocity, rollout
 from jaxsph.state import Kind, Params, State, Status
 
 SMALL = {"resolution": 6, "upstream": 2.0, "downstream": 3.0, "width": 4.0, "re": 5.0}
@@ -123,3 +123,22 @@ def test_low_reynolds_flow_is_steady_and_symmetric():
     # two independent drags: momentum exchange with the body and the channel's momentum balance
     # (measured 8.10 and 7.17 in this short, confined channel)
     assert abs(m["cd_momentum_balance"] / m["cd_mean"] - 1) < 0.2
+
+
+def test_outflow_moves_parallel_with_the_row_mean_of_the_fluid_upstream(small):
+    """Outflow velocity (max(<u_x>_row, 0), 0), <u_x> over the fluid strip one support upstream."""
+    config, state = small.config, small.state
+    y = state.position[:, 1]
+    row = jnp.floor(y / config.dx)
+    # rows alternate between forward and backward flow, with a vertical component everywhere
+    u_x = jnp.where(row % 2 == 0, 1.0 + y, -0.5)
+    velocity = jnp.stack([u_x, 0.3 * jnp.ones_like(y)], axis=1)
+    state = eqx.tree_at(lambda s: s.velocity, state, velocity)
+    u = np.asarray(buffer_velocity(config, state, small.params))
+    outflow = np.asarray(state.kind) == Kind.OUTFLOW
+    rows = np.asarray(row)[outflow]
+    # every particle of a forward row moves with its row's mean 1 + y (the lattice puts all
+    # of a row at one height); backward rows are clamped to rest
+    expected = np.where(rows % 2 == 0, 1.0 + (rows + 0.5) * config.dx, 0.0)
+    np.testing.assert_allclose(u[outflow, 0], expected, rtol=1e-12)
+    assert np.all(u[outflow, 1] == 0.0)
