@@ -272,7 +272,9 @@ def momentum_balance_drag(state, geometry, config) -> float:
     x_1 = 1 D after the inflow, x_2 = two supports before the outflow, p and u_x interpolated
     at probes dx/2 apart across the width. The viscous normal stress 2 mu du/dx is left out (it
     vanishes where the flow is parallel) and the sides must carry no x-force (free slip or
-    periodic). An independent check of the momentum-exchange force.
+    periodic). An independent check of the momentum-exchange force, and of whether the scheme
+    conserves momentum: measured, it does not (Re 40: -2.7 against Cd 1.92 at D/dx 10 with
+    free-slip sides, 5.5 against 2.0 at D/dx 6 with periodic sides; Re 5: 7.2 against 8.1).
     """
     width, dx = geometry["width"], config.dx
     ys = np.arange(0.25 * dx, width, 0.5 * dx)
