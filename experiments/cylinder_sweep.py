@@ -8,10 +8,10 @@ present). Members run one after another; the vmapped sweep is issue #4.
 
     python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
     python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 5 up, 12 down, 10 wide
-    python experiments/cylinder_sweep.py --re 50 60 80 100 120 150 --resolution 6 \
-        --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6
+    python experiments/cylinder_sweep.py --re 50 60 80 100 150 --resolution 6 \
+        --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6_shedding
     python experiments/cylinder_sweep.py --replot experiments/results/cylinder_{sweep,dx6}.csv \
-        --name cylinder_validation
+        --name cylinder_validation                  # one plot of several result files
 """
 
 from __future__ import annotations
@@ -79,13 +79,20 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="D/dx 6, short channel, short runs")
     parser.add_argument("--name", default="cylinder_sweep", help="results file name (no suffix)")
     parser.add_argument(
-        "--replot", type=pathlib.Path, nargs="+", help="plot the rows of these CSVs together"
+        "--replot",
+        type=pathlib.Path,
+        nargs="+",
+        help="plot the rows of these CSVs together (later files replace earlier rows)",
     )
     args = parser.parse_args()
     if args.replot:
-        rows = [_numeric(r) for path in args.replot for r in csv.DictReader(path.open())]
+        # a later file's row replaces an earlier one with the same Re, resolution and model
+        rows = {}
+        for path in args.replot:
+            for row in map(_numeric, csv.DictReader(path.open())):
+                rows[(row["re"], row["resolution"], row["no_slip"])] = row
         out = RESULTS / f"{args.name}.png"
-        plot(rows, out)
+        plot(list(rows.values()), out)
         print(f"wrote {out}")
         return
     extra = {"upstream": args.upstream, "downstream": args.downstream, "width": args.width}
