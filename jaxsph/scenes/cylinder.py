@@ -41,9 +41,10 @@ from jaxsph.state import Kind
 
 SIDES = ("free_slip", "no_slip", "periodic")
 VOID_SHEPARD = 0.5
-# shedding if the filtered Cl amplitude exceeds this: above the force noise of coarse runs
-# (0.03 at D/dx = 6, Re 5), below shedding amplitudes (~0.1 just past onset, 0.3 at Re 100)
-REGIME_THRESHOLD = 0.05
+# shedding if the filtered Cl amplitude exceeds this: above the force noise of coarse steady
+# runs (measured 0.025-0.056 at D/dx 6, Re 5-40, blockage 0.125-0.25), below the shedding
+# amplitudes (0.26 at D/dx 6, Re 50; 0.54 at D/dx 10, Re 100)
+REGIME_THRESHOLD = 0.08
 DIAMETER = 1.0
 FORCE_SCALE = 0.5 * 1.0 * 1.0**2 * DIAMETER  # rho U^2 D / 2 with rho = U = 1
 SPEED_FACTOR = 1.5  # U_ref = 1.5 U for the advective time-step limit (speed-up past the body)
