@@ -116,11 +116,10 @@ def test_buffer_transitions_recycle_each_free_slot_once():
 def test_low_reynolds_flow_is_steady_and_symmetric():
     scene = scenes.build("cylinder", {**SMALL, "t_end": 6.0, "ramp_time": 1.0})
     m = driver.simulate(scene).summary["metrics"]
-    keys = ("cd_mean", "cd_momentum_balance", "cl_mean", "cl_amplitude")
-    print("cylinder Re 5, D/dx 6:", {k: m[k] for k in keys})
+    print("cylinder Re 5, D/dx 6:", {k: m[k] for k in ("cd_mean", "cl_mean", "cl_amplitude")})
     assert m["regime"] == "steady"
     assert abs(m["cl_mean"]) < 0.01 * m["cd_mean"]
-    assert np.isfinite(m["cd_momentum_balance"])  # reported for steady runs (see README)
+    assert m["cd_mean"] > 0
 
 
 def test_outflow_moves_parallel_with_the_row_mean_of_the_fluid_upstream(small):

@@ -11,8 +11,7 @@ free-slip walls, no-slip walls or periodic.
 Metrics: drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass filtered by a running
 mean of width ``force_filter``), their pressure and viscous parts, Strouhal number of the
 lift (``diagnostics.strouhal_number``), recirculation length L/D from the rear surface (steady
-runs), the drag from the channel's momentum balance (``momentum_balance_drag``, steady runs),
-and ``wake_void_fraction``: the fraction of probe points in the box
+runs), and ``wake_void_fraction``: the fraction of probe points in the box
 [rear, rear + 3D] x [y_c - D, y_c + D] where the Shepard sum sum_j V_j W drops below 1/2, i.e.
 where the particles have separated and left a void (the seed's Fig. 1a failure).
 """
@@ -220,18 +219,12 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
         if regime == "shedding"
         else None
     )
-    balance = (
-        momentum_balance_drag(final, geometry, config)
-        if regime == "steady" and values["sides"] != "no_slip"
-        else None
-    )
     wake = wake_profile(final, geometry, config)
     length = float(diagnostics.recirculation_length(wake[0], wake[1], x_rear=wake[2]))
     return {
         "cd_mean": cd["mean"],
         "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
         "cd_viscous_mean": diagnostics.signal_stats(time, cd_v, window=window)["mean"],
-        "cd_momentum_balance": balance,
         "cl_mean": cl_stats["mean"],
         "cl_rms": cl_stats["rms"],
         "cl_amplitude": cl_stats["amplitude"],
@@ -263,33 +256,6 @@ def wake_profile(state, geometry, config):
     x, u, volume = _fluid(state)
     values, _ = diagnostics.sph_interpolate(x, u, volume, probes, h=config.h, kernel=config.kernel)
     return xs, np.nan_to_num(values[:, 0]), x_rear
-
-
-def momentum_balance_drag(state, geometry, config) -> float:
-    """Cd from the x-momentum balance of the channel between two sections (steady flow):
-
-    F_x = int (p + rho u_x^2) dy |_{x_1} - int (p + rho u_x^2) dy |_{x_2},
-
-    x_1 = 1 D after the inflow, x_2 = two supports before the outflow, p and u_x interpolated
-    at probes dx/2 apart across the width. The viscous normal stress 2 mu du/dx is left out (it
-    vanishes where the flow is parallel) and the sides must carry no x-force (free slip or
-    periodic). An independent check of the momentum-exchange force, and of whether the scheme
-    conserves momentum: measured, it does not (Re 40: -2.7 against Cd 1.92 at D/dx 10 with
-    free-slip sides, 5.5 against 2.0 at D/dx 6 with periodic sides; Re 5: 7.2 against 8.1).
-    """
-    width, dx = geometry["width"], config.dx
-    ys = np.arange(0.25 * dx, width, 0.5 * dx)
-    x, u, volume = _fluid(state)
-    p = (np.asarray(state.pressure, dtype=np.float64))[np.asarray(state.kind) == Kind.FLUID]
-    flux = []
-    for xs in (1.0, geometry["length"] - 2 * config.cutoff):
-        probes = np.stack([np.full_like(ys, xs), ys], axis=1)
-        fields = np.stack([p, u[:, 0] ** 2], axis=1)
-        values, _ = diagnostics.sph_interpolate(
-            x, fields, volume, probes, h=config.h, kernel=config.kernel
-        )
-        flux.append(np.sum(np.nan_to_num(values).sum(axis=1)) * 0.5 * dx)
-    return float((flux[0] - flux[1]) / FORCE_SCALE)
 
 
 def wake_void_fraction(state, geometry, config) -> float:
