@@ -1,6 +1,7 @@
 """Post-processing of flow-past-a-cylinder runs: Strouhal number and spectrum of the lift
-coefficient, window statistics of a force coefficient, recirculation (wake) length and the
-steady/shedding regime. Everything is non-dimensional (lengths in diameters D, times in D/U) and
+coefficient, window statistics of a force coefficient, the time-averaged velocity on a line
+(``LineProbe``, recorded in each step), recirculation (wake) length and the steady/shedding
+regime. Everything is non-dimensional (lengths in diameters D, times in D/U) and
 written with ``jax.numpy``, so it takes numpy or jax arrays. The Strouhal estimator is built to be
 smooth in the signal: the integer peak search on the spectrum only selects a frequency band, and
 the frequency itself is a soft-argmax of the windowed Fourier power over that band, a smooth
@@ -10,6 +11,8 @@ continuously with the shedding frequency instead of snapping to a frequency grid
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -168,6 +171,60 @@ def signal_stats(
     high = jnp.max(jnp.where(inside, x, -jnp.inf))
     low = jnp.min(jnp.where(inside, x, jnp.inf))
     return {"mean": mean, "rms": jnp.sqrt(var), "amplitude": (high - low) / 2}
+
+
+@dataclasses.dataclass(frozen=True)
+class LineProbe:
+    """Bins of width ``bin_width`` along the line y = ``y`` from x = ``x_start``, over the strip
+    |y_j - y| < ``half_width``.
+
+    Each step records, per bin, ``sum_j V_j u_x,j`` and ``sum_j V_j`` over the fluid in it
+    (``line_sums``); the time-averaged streamwise velocity of bin b is the ratio of their time
+    integrals (``line_mean``): a volume-weighted average over all particles that passed through
+    the bin, which needs no interpolation and has no void bias. The strip's half-width biases
+    it by ~ u_yy half_width^2 / 6 (zero first moment: the strip is symmetric about the line).
+    """
+
+    x_start: float
+    y: float
+    bin_width: float
+    n_bins: int
+    half_width: float
+
+    def centres(self):
+        """x of the bin centres."""
+        return self.x_start + (jnp.arange(self.n_bins) + 0.5) * self.bin_width
+
+
+def line_sums(probe: LineProbe, position, u_x, volume, fluid):
+    """Per-bin ``(sum V u_x, sum V)`` of the fluid particles in the probe's strip."""
+    rel = (position[:, 0] - probe.x_start) / probe.bin_width
+    inside = fluid & (rel >= 0) & (rel < probe.n_bins)
+    inside = inside & (jnp.abs(position[:, 1] - probe.y) < probe.half_width)
+    bin_index = jnp.where(inside, jnp.floor(rel), probe.n_bins).astype(jnp.int32)
+    weight = jnp.where(inside, volume, 0.0)
+    sums = jax.ops.segment_sum(
+        jnp.stack([weight * u_x, weight], axis=1), bin_index, num_segments=probe.n_bins + 1
+    )
+    return sums[:-1, 0], sums[:-1, 1]
+
+
+def line_mean(
+    time: Float[ArrayLike, " n"],
+    volume_velocity: Float[ArrayLike, "n b"],
+    volume: Float[ArrayLike, "n b"],
+    *,
+    window: float | None = None,
+) -> Float[Array, " b"]:
+    """Time-averaged velocity per bin, ``int sum V u dt / int sum V dt`` over the window.
+
+    Trapezoidal weights as in ``signal_stats``; 0 in a bin no particle entered.
+    """
+    inside, _, weight = _window(time, window)
+    w = jnp.where(inside, weight, 0.0)[:, None]
+    flux = jnp.sum(w * jnp.asarray(volume_velocity), axis=0)
+    occupied = jnp.sum(w * jnp.asarray(volume), axis=0)
+    return jnp.where(occupied > 0, flux / jnp.where(occupied > 0, occupied, 1.0), 0.0)
 
 
 def running_mean(signal: Float[ArrayLike, " n"], *, half: int) -> Float[Array, " n"]:

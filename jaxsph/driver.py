@@ -32,7 +32,7 @@ import numpy as np
 
 from jaxsph import boundaries, io
 from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
-from jaxsph.integrate import rollout
+from jaxsph.integrate import StepDiagnostics, rollout
 from jaxsph.neighbors import cell_coordinates
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import Scene
@@ -308,11 +308,12 @@ def _fullest_cell(config: Config, state: State) -> str:
 
 
 def history_dict(diags) -> dict[str, np.ndarray]:
-    """Per-step diagnostics as 1-D series; vectors split into ``name_x`` and ``name_y``."""
+    """Per-step diagnostics as series over the steps: forces split into ``name_x`` and
+    ``name_y``, the probe profiles (``StepDiagnostics.PROFILES``) kept as [steps, bins]."""
     out = {}
     for f in dataclasses.fields(diags):
         value = np.asarray(getattr(diags, f.name))
-        if value.ndim == 2:
+        if value.ndim == 2 and f.name not in StepDiagnostics.PROFILES:
             out[f"{f.name}_x"], out[f"{f.name}_y"] = value[:, 0], value[:, 1]
         else:
             out[f.name] = value

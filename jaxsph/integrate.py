@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxsph import boundaries, operators, pressure, shifting
+from jaxsph import boundaries, diagnostics, operators, pressure, shifting
 from jaxsph.neighbors import find_neighbors, wrap_periodic
 from jaxsph.state import Config, Kind, Params, State, Status
 
@@ -53,7 +53,11 @@ class StepDiagnostics(eqx.Module):
     of the fluid on the body ``Config.force_solid`` (zero when there is none).
     ``channel_flux_in``, ``channel_flux_out`` and ``channel_momentum`` are the terms of the
     channel's x-momentum balance (``channel_balance``; zero without ``balance_sections``).
+    ``wake_volume_velocity`` and ``wake_volume`` are the per-bin sums of ``Config.wake_probe``
+    (``diagnostics.line_sums``; length 0 without a probe), kept as [steps, bins] series.
     """
+
+    PROFILES = ("wake_volume_velocity", "wake_volume")
 
     time: Float[Array, ""]
     kinetic_energy: Float[Array, ""]
@@ -66,6 +70,8 @@ class StepDiagnostics(eqx.Module):
     channel_flux_in: Float[Array, ""]
     channel_flux_out: Float[Array, ""]
     channel_momentum: Float[Array, ""]
+    wake_volume_velocity: Float[Array, " b"]
+    wake_volume: Float[Array, " b"]
     status: Array
 
 
@@ -276,6 +282,17 @@ def make_step(config: Config):
             if buffers is not None and buffers.balance_sections is not None
             else (jnp.zeros((), dtype=x_new.dtype),) * 3
         )
+        wake = (
+            diagnostics.line_sums(
+                config.wake_probe,
+                new.position,
+                new.velocity[:, 0],
+                new.mass / new.density,
+                new.is_fluid,
+            )
+            if config.wake_probe is not None
+            else (jnp.zeros(0, dtype=x_new.dtype),) * 2
+        )
         speed2 = jnp.sum(u_new**2, axis=-1)
         diag = StepDiagnostics(
             time=new.time,
@@ -289,6 +306,8 @@ def make_step(config: Config):
             channel_flux_in=balance[0],
             channel_flux_out=balance[1],
             channel_momentum=balance[2],
+            wake_volume_velocity=wake[0],
+            wake_volume=wake[1],
             status=new.status,
         )
         return new, diag
@@ -422,9 +441,10 @@ def channel_balance(config: Config, state: State, params: Params):
     return fluxes[0], fluxes[1], momentum
 
 
-def skipped_diagnostics(state: State) -> StepDiagnostics:
+def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
     """Diagnostics of a step that was not taken (stopped run or past ``stop_at``)."""
     zero = jnp.zeros((), dtype=state.time.dtype)
+    bins = jnp.zeros(0 if config.wake_probe is None else config.wake_probe.n_bins, zero.dtype)
     return StepDiagnostics(
         time=state.time,
         kinetic_energy=zero,
@@ -437,6 +457,8 @@ def skipped_diagnostics(state: State) -> StepDiagnostics:
         channel_flux_in=zero,
         channel_flux_out=zero,
         channel_momentum=zero,
+        wake_volume_velocity=bins,
+        wake_volume=bins,
         status=state.status,
     )
 
@@ -506,7 +528,7 @@ def rollout(
     def body(s, _):
         take = (s.status == 0) & (s.step < limit)
         new, diag = jax.lax.cond(
-            take, lambda st: step(st, params), lambda st: (st, skipped_diagnostics(st)), s
+            take, lambda st: step(st, params), lambda st: (st, skipped_diagnostics(config, st)), s
         )
         return new, (diag, take)
 
@@ -544,7 +566,7 @@ def rollout_checkpointed(
     final, (diags, taken) = jax.lax.scan(body, state, None, length=n_segments)
 
     def flatten(x):
-        return x.reshape((-1, *x.shape[2:]))[:n_steps]
+        return x.reshape((x.shape[0] * x.shape[1], *x.shape[2:]))[:n_steps]  # -1: not if size 0
 
     return final, jax.tree_util.tree_map(flatten, diags), flatten(taken)
 

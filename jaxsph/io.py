@@ -132,20 +132,21 @@ def read_snapshot(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict]
 
 
 def write_history(path: str | os.PathLike, history: dict[str, np.ndarray]) -> None:
-    """Write time series as one 1-D dataset per key, rewriting the whole file atomically.
+    """Write time series as one dataset per key, rewriting the whole file atomically.
 
     Args:
         path: Target HDF5 file.
-        history: Key -> 1-D array; all arrays must have the same length.
+        history: Key -> array whose first axis is time (1-D series, or [steps, bins] for a
+            profile); all arrays must have the same length along it.
 
     Raises:
-        ValueError: If an array is not 1-D or its length differs from the first one's.
+        ValueError: If an array is 0-d or its length differs from the first one's.
     """
     arrays = {key: np.asarray(value) for key, value in history.items()}
     length = None
     for key, value in arrays.items():
-        if value.ndim != 1:
-            raise ValueError(f"history[{key!r}] must be 1-D, got shape {value.shape}")
+        if value.ndim < 1:
+            raise ValueError(f"history[{key!r}] must have a time axis, got shape {value.shape}")
         length = len(value) if length is None else length
         if len(value) != length:
             raise ValueError(f"history[{key!r}] has length {len(value)}, expected {length}")
@@ -161,7 +162,7 @@ def read_history(path: str | os.PathLike) -> dict[str, np.ndarray]:
         path: History HDF5 file.
 
     Returns:
-        Key -> 1-D array.
+        Key -> array with time as its first axis.
     """
     with h5py.File(path, "r") as f:
         return {key: f[key][()] for key in f}

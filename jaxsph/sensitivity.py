@@ -22,7 +22,9 @@ sum m |u|^2 / 2); taylor-green adds ``kinetic_energy_decay`` (KE(t_end) / KE(0))
 ``kinetic_energy_rel_error`` (against the analytic e^{2bt}, b = -8 pi^2 nu for U = L = 1);
 cylinder adds ``cd_mean``, ``cd_pressure_mean``, ``cd_viscous_mean``, ``cl_mean``, ``cl_rms``
 (window statistics of the filtered force coefficients, as in summary.json) and ``strouhal``
-(the soft-argmax estimator of ``diagnostics.strouhal_number``, smooth in the lift signal).
+(the soft-argmax estimator of ``diagnostics.strouhal_number``, smooth in the lift signal) and
+``wake_length_over_d`` (zero crossing of the window-averaged centreline velocity: smooth in
+the velocities while the crossing stays between the same two bins, and NaN without one).
 """
 
 from __future__ import annotations
@@ -96,6 +98,12 @@ def _cylinder_outputs(scene, initial, final, diags, params) -> dict:
         "cl_mean": cl_stats["mean"],
         "cl_rms": cl_stats["rms"],
         "strouhal": diagnostics.strouhal_number(time, cl, window=window),
+        "wake_length_over_d": cylinder_scene.wake_length(
+            time,
+            {"wake_volume_velocity": diags.wake_volume_velocity, "wake_volume": diags.wake_volume},
+            scene.config,
+            window,
+        ),
     }
 
 
@@ -112,6 +120,7 @@ OUTPUTS = {
         "cl_mean",
         "cl_rms",
         "strouhal",
+        "wake_length_over_d",
     ),
 }
 

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
 from jaxsph.boundaries import AbstractSolid, ChannelBuffers
+from jaxsph.diagnostics import LineProbe
 from jaxsph.kernels import AbstractKernel, WendlandC2
 
 DIM = 2
@@ -105,6 +106,8 @@ class Config:
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
+        wake_probe: line along which each step records the velocity sums of the time-averaged
+            profile (``diagnostics.LineProbe``; the cylinder's centreline), or None.
         cg_tol: relative residual tolerance of the PPE solve.
         cg_maxiter: iteration budget of the PPE solve.
         precision: "float32" or "float64" for every floating-point array.
@@ -130,6 +133,7 @@ class Config:
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
+    wake_probe: LineProbe | None = None
     cg_tol: float = 1e-6
     cg_maxiter: int = 1000
     precision: str = "float64"

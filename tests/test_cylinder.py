@@ -125,6 +125,25 @@ def test_low_reynolds_flow_is_steady_and_symmetric():
     assert abs(m["cd_channel_balance"] - m["cd_mean"]) < 0.1 * m["cd_mean"]
 
 
+def test_wake_length_is_the_zero_crossing_of_the_window_averaged_centreline(small):
+    """Centreline u(x, t) = 1 - 3 exp(-s / b(t)) behind the rear, s = x - x_rear: the window
+    average alternates b = 1 and b = 2 (mean u = 1 - 1.5 (e^{-s} + e^{-s/2}), zero where
+    e^{-s/2} = (sqrt(1 + 8/3) - 1) / 2); an earlier b = 5 lies outside the window."""
+    probe = small.config.wake_probe
+    assert probe.x_start == pytest.approx(small.geometry["center"][0] + 0.5)
+    s = np.asarray(probe.centres()) - probe.x_start
+    time = np.arange(0.0, 20.25, 0.5)  # window t >= 10: ten b = 1 and ten b = 2 weights
+    scale = np.where(time < 9.9, 5.0, np.where(np.arange(time.size) % 2, 1.0, 2.0))
+    u = 1.0 - 3.0 * np.exp(-s[None, :] / scale[:, None])
+    occupied = np.full_like(u, 0.02)
+    history = {"wake_volume_velocity": occupied * u, "wake_volume": occupied}
+    length = float(scenes.cylinder.wake_length(time, history, small.config, window=10.0))
+    exact = -2.0 * np.log((np.sqrt(1.0 + 8.0 / 3.0) - 1.0) / 2.0)
+    # linear interpolation between bins dx apart: error <= u'' dx^2 / 8 / u' ~ 0.01 D
+    assert length == pytest.approx(exact, abs=0.02)
+    assert abs(exact - 5.0 * np.log(3.0)) > 3.0  # the pre-window profile would differ
+
+
 def test_channel_balance_integrates_the_momentum_flux_over_each_section(small):
     """J = int (p + rho u_x^2) dy for p = a + c y, u_x = U + e y on the initial lattice."""
     config, state, params = small.config, small.state, small.params

@@ -1,6 +1,7 @@
 """Wake diagnostics: Strouhal number and lift spectrum on synthetic lift signals (accuracy,
 windowing, non-uniform sampling, gradient against finite differences, smoothness in the
-frequency), signal statistics, recirculation length and the flow regime."""
+frequency), signal statistics, the line probe's time-averaged profile, recirculation length and
+the flow regime."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +10,10 @@ import pytest
 
 import jaxsph  # noqa: F401  (enables float64)
 from jaxsph.diagnostics import (
+    LineProbe,
     lift_spectrum,
+    line_mean,
+    line_sums,
     recirculation_length,
     regime,
     running_mean,
@@ -177,3 +181,34 @@ def test_regime_threshold():
     assert regime(0.02) == "shedding"
     assert regime(jnp.asarray(0.4)) == "shedding"
     assert regime(0.05, threshold=0.1) == "steady"
+
+
+def test_line_probe_bins_the_volume_weighted_velocity_of_the_strip():
+    """u_x = a + b x + c (y - y0)^2 on a lattice: each bin of the strip |y - y0| < dx holds the
+    rows y0 +- dx/2, whose volume-weighted mean is a + b x_centre + c dx^2 / 4 exactly."""
+    dx, y0, a, b, c = 0.1, 2.0, -0.4, 0.3, 5.0
+    gx, gy = np.meshgrid((np.arange(60) + 0.5) * dx, (np.arange(40) + 0.5) * dx, indexing="ij")
+    position = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    u_x = a + b * position[:, 0] + c * (position[:, 1] - y0) ** 2
+    fluid = np.ones(len(u_x), bool)
+    # walls or free slots on the same places, with a velocity that would show if counted
+    position = np.concatenate([position, position[::7]])
+    u_x = np.concatenate([u_x, np.full(len(u_x[::7]), 100.0)])
+    fluid = np.concatenate([fluid, np.zeros(len(u_x) - len(fluid), bool)])
+    volume = np.full(len(u_x), dx**2)
+    probe = LineProbe(x_start=1.0, y=y0, bin_width=2 * dx, n_bins=20, half_width=dx)
+    flux, occupied = (np.asarray(v) for v in line_sums(probe, position, u_x, volume, fluid))
+    centres = np.asarray(probe.centres())
+    np.testing.assert_allclose(flux / occupied, a + b * centres + c * dx**2 / 4, rtol=1e-12)
+    # two rows of two columns per bin; nothing outside the strip or the probe's x range
+    np.testing.assert_allclose(occupied, 4 * dx**2, rtol=1e-12)
+
+
+def test_line_mean_is_the_ratio_of_time_integrals_over_the_window():
+    time = np.array([0.0, 1.0, 2.0, 3.0])
+    flux = np.array([[9.0, 9.0], [1.0, 0.0], [3.0, 0.0], [2.0, 4.0]])
+    occupied = np.array([[1.0, 1.0], [1.0, 0.0], [2.0, 0.0], [1.0, 2.0]])
+    mean = np.asarray(line_mean(time, flux, occupied, window=2.0))
+    # trapezoidal weights 1/2, 1, 1/2 on t = 1, 2, 3; sample t = 0 lies outside the window
+    np.testing.assert_allclose(mean, [(0.5 + 3 + 1) / (0.5 + 2 + 0.5), 2.0 / 1.0])
+    assert float(line_mean(time, flux, 0 * occupied, window=2.0)[0]) == 0.0

@@ -106,6 +106,7 @@ def test_history_round_trip(tmp_path):
         "time": np.linspace(0.0, 1.0, 11),
         "step": np.arange(11, dtype=np.int64),
         "kinetic_energy": np.geomspace(1.0, 1e-3, 11).astype(np.float32),
+        "wake_volume": np.arange(33.0).reshape(11, 3),  # a [steps, bins] profile
     }
     path = tmp_path / "history.h5"
     write_history(path, {"time": np.zeros(3)})
@@ -122,8 +123,10 @@ def test_history_length_mismatch_names_key(tmp_path):
     path = tmp_path / "history.h5"
     with pytest.raises(ValueError, match="energy"):
         write_history(path, {"time": np.zeros(5), "energy": np.zeros(4)})
-    with pytest.raises(ValueError, match="grid"):
-        write_history(path, {"grid": np.zeros((5, 2))})
+    with pytest.raises(ValueError, match="profile"):
+        write_history(path, {"time": np.zeros(5), "profile": np.zeros((4, 3))})
+    with pytest.raises(ValueError, match="scalar"):
+        write_history(path, {"scalar": np.zeros(())})
     assert not path.exists()
     assert list(tmp_path.iterdir()) == []
 

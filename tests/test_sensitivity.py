@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import scenes, sensitivity
+from jaxsph import driver, scenes, sensitivity
 from jaxsph.integrate import rollout, rollout_checkpointed
 
 # 10 steps of a 16 x 16 TGV with every differentiable numerical parameter active
@@ -64,6 +64,20 @@ def test_cylinder_gradients_match_finite_differences():
         entry = result["wrt"][name]
         print(name, entry)
         assert entry["rel_diff"] < FD_TOLERANCE, name
+
+
+def test_cylinder_outputs_equal_the_summary_metrics():
+    """The differentiable outputs are the summary's numbers (same run, same formulas)."""
+    scene = scenes.build("cylinder", {**CYLINDER, "re": 30.0, "t_end": 3.0, "ramp_time": 1.0})
+    names = ("cd_mean", "cd_viscous_mean", "cl_rms", "wake_length_over_d")
+    values, status = jax.jit(sensitivity.outputs_fn(scene, names, checkpoint="none"))(
+        sensitivity.base_values(scene, ("re",))
+    )
+    metrics = driver.simulate(scene).summary["metrics"]
+    assert int(status) == 0
+    print({k: (float(values[k]), metrics[k]) for k in names})
+    for name in names:
+        assert float(values[name]) == pytest.approx(metrics[name], rel=1e-9, abs=1e-12), name
 
 
 def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):

@@ -10,12 +10,13 @@ free-slip walls, no-slip walls or periodic.
 
 Metrics: drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass filtered by a running
 mean of width ``force_filter``), their pressure and viscous parts, Strouhal number of the
-lift (``diagnostics.strouhal_number``), recirculation length L/D from the rear surface (steady
-runs), and ``wake_void_fraction``: the fraction of probe points in the box
-[rear, rear + 3D] x [y_c - D, y_c + D] where the Shepard sum sum_j V_j W drops below 1/2, i.e.
-where the particles have separated and left a void (the seed's Fig. 1a failure);
-``cd_channel_balance``: the drag implied by the channel's x-momentum balance between a section
-after the inflow and one before the outflow (``channel_balance_drag``), a check on ``cd_mean``.
+lift (``diagnostics.strouhal_number``), recirculation length L/D from the rear surface of the
+centreline velocity averaged over the window (steady runs; ``wake_length``), and
+``wake_void_fraction``: the fraction of probe points in the box [rear, rear + 3D] x
+[y_c - D, y_c + D] where the Shepard sum sum_j V_j W drops below 1/2, i.e. where the particles
+have separated and left a void (the seed's Fig. 1a failure); ``cd_channel_balance``: the drag
+implied by the channel's x-momentum balance between a section after the inflow and one before
+the outflow (``channel_balance_drag``), a check on ``cd_mean``.
 """
 
 from __future__ import annotations
@@ -164,6 +165,13 @@ def build(values: dict) -> Scene:
         solids=tuple(solids),
         buffers=buffers,
         force_solid=0,
+        wake_probe=diagnostics.LineProbe(
+            x_start=center[0] + radius,
+            y=yc,
+            bin_width=dx,
+            n_bins=int((length - cutoff - center[0] - radius) / dx),
+            half_width=dx,
+        ),
     )
     viscosity = 1.0 / values["re"]
     peak = 1.5 if values["inflow_profile"] == "parabolic" else 1.0
@@ -226,8 +234,7 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
         if regime == "shedding"
         else None
     )
-    wake = wake_profile(final, geometry, config)
-    length = float(diagnostics.recirculation_length(wake[0], wake[1], x_rear=wake[2]))
+    length = float(wake_length(time, history, config, window))
     return {
         "cd_mean": cd["mean"],
         "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
@@ -278,15 +285,19 @@ def _fluid(state):
     return x, u, volume
 
 
-def wake_profile(state, geometry, config):
-    """(x, u_x, x_rear) on the centreline y = y_c behind the cylinder, at spacing dx / 2."""
-    (xc, yc), r = geometry["center"], geometry["radius"]
-    x_rear = xc + r
-    xs = np.arange(x_rear + 0.25 * config.dx, geometry["length"] - config.cutoff, 0.5 * config.dx)
-    probes = np.stack([xs, np.full_like(xs, yc)], axis=1)
-    x, u, volume = _fluid(state)
-    values, _ = diagnostics.sph_interpolate(x, u, volume, probes, h=config.h, kernel=config.kernel)
-    return xs, np.nan_to_num(values[:, 0]), x_rear
+def wake_length(time, history: dict, config, window: float):
+    """L/D from the rear surface of the centreline velocity averaged over the window.
+
+    The centreline profile is the time average over the window of ``config.wake_probe``'s
+    bins (width dx, strip |y - y_c| < dx: ``diagnostics.line_mean``) and L/D its zero crossing
+    (``diagnostics.recirculation_length``). jax.numpy throughout (``jaxsph.sensitivity``
+    differentiates it); NaN if the averaged flow does not recover within the probe.
+    """
+    probe = config.wake_probe
+    profile = diagnostics.line_mean(
+        time, history["wake_volume_velocity"], history["wake_volume"], window=window
+    )
+    return diagnostics.recirculation_length(probe.centres(), profile, x_rear=probe.x_start)
 
 
 def wake_void_fraction(state, geometry, config) -> float:
