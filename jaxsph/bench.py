@@ -10,9 +10,10 @@ median of ``repeats`` calls after a warm-up call (compile time excluded, reporte
 * ``operators_ms``: pair geometry, summation density, correction matrix, Laplacian
   coefficients and divergence (the kernel sums the step evaluates once);
 * ``ppe_ms`` (warm start from the previous pressure) and ``ppe_cold_ms`` (from zero), with
-  the true relative residual reached and the iteration budget (the PPE here has no Dirichlet
-  rows: for the cylinder it stands in for the step's solve with its outflow condition);
-* ``shifting_ms`` (when the scene shifts);
+  the true relative residual reached and the iteration budget: the step's solve (its
+  preconditioner, the outflow's Dirichlet rows), with the divergence of u as the source;
+* ``shifting_ms`` (when the scene shifts): pair geometry, density, correction matrix, shift
+  and Taylor correction;
 * ``rest_ms``: step minus the timed phases (predictor, corrector, boundaries, diagnostics).
 
 Also XLA's memory estimate of the compiled rollout and its compile time. Benchmarks are never
@@ -32,6 +33,7 @@ from jaxsph import operators, pressure, scenes
 from jaxsph.integrate import (
     kernel_gradient_for,
     particle_volume,
+    pressure_rows,
     rollout,
     shift_particles,
     uses_correction,
@@ -83,14 +85,15 @@ def bench_case(
     state, _, _ = compiled(built.state)
     step_s = median_time(compiled, state, repeats=repeats) / WARM_STEPS
 
-    active = state.active
-    nbr = jax.jit(lambda x: find_neighbors(config, x, active))
-    t_nbr = median_time(nbr, state.position, repeats=repeats)
-    neighbors = nbr(state.position)
+    # every phase is a jitted function of its inputs (closed-over arrays would be compiled in
+    # as constants, which XLA folds and fuses differently from the step)
+    nbr = jax.jit(lambda x, active: find_neighbors(config, x, active))
+    t_nbr = median_time(nbr, state.position, state.active, repeats=repeats)
+    neighbors = nbr(state.position, state.active)
 
-    def kernel_sums(x):
-        pairs = operators.pair_geometry(config, x, neighbors)
-        rho = operators.summation_density(config, pairs, state.mass, active)
+    def kernel_sums(state, neighbors):
+        pairs = operators.pair_geometry(config, state.position, neighbors)
+        rho = operators.summation_density(config, pairs, state.mass, state.active)
         volume, _ = particle_volume(config, state, rho, params)
         _, grad_kernel = kernel_gradient_for(config, pairs, volume)
         coeff = operators.laplacian_coefficients(config, pairs, volume)
@@ -98,33 +101,37 @@ def bench_case(
         return pairs, volume, coeff, div
 
     kernel_sums = jax.jit(kernel_sums)
-    t_ops = median_time(kernel_sums, state.position, repeats=repeats)
-    pairs, volume, coeff, div = kernel_sums(state.position)
-    fluid = state.is_fluid
+    t_ops = median_time(kernel_sums, state, neighbors, repeats=repeats)
+    pairs, volume, coeff, div = kernel_sums(state, neighbors)
     source = params.density / params.dt * div
 
-    def solve(x0):
+    def solve(x0, pairs, coeff, volume, source, state, neighbors):
         return pressure.solve_pressure(
             pairs,
             coeff,
             volume,
             source,
-            unknown=fluid,
+            unknown=state.is_fluid,
             x0=x0,
             tol=config.cg_tol,
             maxiter=config.cg_maxiter,
+            **pressure_rows(config, state, neighbors),
         )
 
     solve = jax.jit(solve)
-    t_warm = median_time(solve, state.pressure, repeats=repeats)
-    t_cold = median_time(solve, jnp.zeros_like(state.pressure), repeats=repeats)
-    residual = float(solve(state.pressure)[1])
+    system = (pairs, coeff, volume, source, state, neighbors)
+    t_warm = median_time(solve, state.pressure, *system, repeats=repeats)
+    t_cold = median_time(solve, jnp.zeros_like(state.pressure), *system, repeats=repeats)
+    residual = float(solve(state.pressure, *system)[1])
     timed = t_nbr + t_ops + t_warm
     t_shift = None
     if config.shifting:
-        raw_pairs = operators.pair_geometry(config, state.position, neighbors)
-        shift = jax.jit(lambda s: shift_particles(config, s, raw_pairs, params))
-        t_shift = median_time(shift, state, repeats=repeats)
+        shift = jax.jit(
+            lambda s, nbrs: shift_particles(
+                config, s, operators.pair_geometry(config, s.position, nbrs), params
+            )
+        )
+        t_shift = median_time(shift, state, neighbors, repeats=repeats)
         timed += t_shift
     particles = int(jnp.sum(state.kind != Kind.INACTIVE))
     return {

@@ -173,6 +173,18 @@ def shift_particles(config: Config, state: State, pairs, params: Params) -> Stat
     )
 
 
+def pressure_rows(config: Config, state: State, nbrs) -> dict:
+    """The PPE's Dirichlet rows (the outflow buffer at p = 0, if any) and, for the multigrid
+    preconditioner, the cell grid: the ``fixed`` and ``grid`` of ``pressure.solve_pressure``."""
+    fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
+    grid = (
+        pressure.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
+        if config.preconditioner == "multigrid"
+        else None
+    )
+    return {"fixed": fixed, "grid": grid}
+
+
 def make_step(config: Config):
     """Build the ISPH step for a static configuration."""
     buffers = config.buffers
@@ -220,7 +232,6 @@ def make_step(config: Config):
             - 0.5 * params.density * strain
             + params.alpha * (params.density - rho) / dt**2
         )
-        outflow = state.kind == Kind.OUTFLOW if buffers is not None else None
         p, residual = pressure.solve_pressure(
             pairs,
             lap_coeff,
@@ -230,7 +241,7 @@ def make_step(config: Config):
             x0=state.pressure,
             tol=config.cg_tol,
             maxiter=config.cg_maxiter,
-            fixed=outflow,
+            **pressure_rows(config, state, nbrs),
         )
         # walls and the inflow buffer take the pressure extrapolated from the fluid (Neumann)
         neumann = state.is_wall if buffers is None else state.is_wall | (state.kind == Kind.INFLOW)

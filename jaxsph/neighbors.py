@@ -32,10 +32,12 @@ from jaxsph.state import Config, Status
 
 
 class Neighbors(eqx.Module):
-    """Neighbour list: ``index[i, k]`` is the k-th neighbour of i (sentinel N where unused)."""
+    """Neighbour list: ``index[i, k]`` is the k-th neighbour of i (sentinel N where unused);
+    ``cell[i]`` is the flat cell (``cx * ny + cy``) of i, the number of cells if inactive."""
 
     index: Int[Array, "n k"]
     mask: Bool[Array, "n k"]
+    cell: Int[Array, " n"]
     status: Int[Array, ""]
 
 
@@ -148,7 +150,12 @@ def find_neighbors(
     status = jnp.where(cell_overflow, Status.CELL_OVERFLOW, 0) | jnp.where(
         neighbor_overflow, Status.NEIGHBOR_OVERFLOW, 0
     )
-    return Neighbors(index=index.astype(jnp.int32), mask=mask, status=status.astype(jnp.int32))
+    return Neighbors(
+        index=index.astype(jnp.int32),
+        mask=mask,
+        cell=cell_id.astype(jnp.int32),
+        status=status.astype(jnp.int32),
+    )
 
 
 _CHUNK = 8  # columns per bit chunk of the compaction

@@ -22,17 +22,30 @@ solution of the singular one.
 
 ``cg`` reports nothing about convergence (``info`` is None), so the true relative residual
 ``|b - A p| / |b|`` is computed after the solve and returned. Warm start: previous pressure.
-Preconditioner: Jacobi. Reverse mode differentiates through the solve by the adjoint CG solve
+Preconditioner: Jacobi, or one aggregation multigrid V-cycle on the cell-list grids
+(``multigrid``; far fewer iterations where the domain is long in units of dx, e.g. the
+cylinder's channel). Reverse mode differentiates through the solve by the adjoint CG solve
 (``lax.custom_linear_solve``), which is exact because the operator is symmetric.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax.numpy as jnp
 import jax.scipy.sparse.linalg as jsl
-from jaxtyping import Array, Bool, Float
+from jaxtyping import Array, Bool, Float, Int
 
+from jaxsph import multigrid
 from jaxsph.operators import Pairs
+
+
+class Grid(NamedTuple):
+    """The cell-list grid and each particle's cell, for the multigrid preconditioner."""
+
+    shape: tuple[int, int]
+    periodic: tuple[bool, bool]
+    cell: Int[Array, " n"]
 
 
 def poisson_operator(
@@ -42,7 +55,8 @@ def poisson_operator(
     unknown: Bool[Array, " n"],
     fixed: Bool[Array, " n"] | None,
 ):
-    """Return (matvec, diagonal, a_ij) of the SPD PPE operator A over the unknown rows.
+    """Return (matvec, diagonal, a_ij, to_unknown) of the SPD PPE operator A over the unknown
+    rows (``to_unknown``: the couplings a_ij to unknown neighbours).
 
     Args:
         pairs: neighbour pairs.
@@ -65,12 +79,13 @@ def poisson_operator(
     diagonal = jnp.where(unknown, diagonal, 1.0)
 
     def matvec(x):
-        ax = diagonal * x - jnp.sum(to_unknown * pairs.gather(x), axis=1)
+        # x is CG's loop carry, already in memory: a plain gather (no ``materialize``)
+        ax = diagonal * x - jnp.sum(to_unknown * x[pairs.index], axis=1)
         if gauge:
             ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown - eps / n_unknown * x
         return jnp.where(unknown, ax, x)
 
-    return matvec, diagonal, a_ij
+    return matvec, diagonal, a_ij, to_unknown
 
 
 def solve_pressure(
@@ -84,6 +99,7 @@ def solve_pressure(
     tol: float,
     maxiter: int,
     fixed: Bool[Array, " n"] | None = None,
+    grid: Grid | None = None,
 ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
     """Solve <lap p>_i = source_i for the unknown rows.
 
@@ -94,12 +110,16 @@ def solve_pressure(
         x0: warm start; on ``fixed`` rows, their prescribed (Dirichlet) pressure.
         tol, maxiter: CG relative tolerance and iteration budget.
         fixed: Dirichlet particles, or None for a zero-mean solution (no Dirichlet row).
+        grid: precondition with the multigrid V-cycle on these cells (``multigrid``);
+            None: Jacobi.
 
     Returns:
         (pressure, true relative residual |b - A p| / |b|); fixed rows keep their value,
         other non-unknown rows are 0.
     """
-    matvec, diagonal, a_ij = poisson_operator(pairs, laplacian_coeff, volume, unknown, fixed)
+    matvec, diagonal, a_ij, to_unknown = poisson_operator(
+        pairs, laplacian_coeff, volume, unknown, fixed
+    )
     b = jnp.where(unknown, -volume * source, 0.0)
     if fixed is None:
         n_rows = jnp.maximum(jnp.sum(unknown), 1)
@@ -109,7 +129,21 @@ def solve_pressure(
         p_fixed = jnp.where(fixed, x0, 0.0)
         b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
         x0 = jnp.where(unknown, x0, 0.0)
-    x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=lambda r: r / diagonal)
+    if grid is None:
+        precondition = lambda r: r / diagonal  # noqa: E731
+    else:
+        precondition = multigrid.v_cycle_preconditioner(
+            grid.shape,
+            grid.periodic,
+            matvec,
+            diagonal,
+            to_unknown,
+            pairs.index,
+            grid.cell,
+            unknown,
+            gauge=fixed is None,
+        )
+    x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
     residual = relative_residual(matvec, x, b)
     if fixed is not None:
         x = jnp.where(fixed, p_fixed, x)

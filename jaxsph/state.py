@@ -76,6 +76,7 @@ def describe_status(status: int) -> list[str]:
 GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
 WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
 PRECISIONS = ("float32", "float64")
+PRECONDITIONERS = ("jacobi", "multigrid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,6 +111,8 @@ class Config:
             profile (``diagnostics.LineProbe``; the cylinder's centreline), or None.
         cg_tol: relative residual tolerance of the PPE solve.
         cg_maxiter: iteration budget of the PPE solve.
+        preconditioner: of the PPE's CG: "jacobi" or "multigrid" (one aggregation V-cycle
+            on the cell-list grids, ``jaxsph.multigrid``).
         precision: "float32" or "float64" for every floating-point array.
         max_density_error: stop (``Status.DENSITY_ERROR``) when max |rho / rho0 - 1| over the
             fluid exceeds this (0: no check).
@@ -136,6 +139,7 @@ class Config:
     wake_probe: LineProbe | None = None
     cg_tol: float = 1e-6
     cg_maxiter: int = 1000
+    preconditioner: str = "jacobi"
     precision: str = "float64"
     max_density_error: float = 0.0
 
@@ -174,6 +178,12 @@ class Config:
             )
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
+        _check(
+            self.preconditioner in PRECONDITIONERS,
+            "preconditioner",
+            f"one of {PRECONDITIONERS}",
+            self.preconditioner,
+        )
         _check(self.precision in PRECISIONS, "precision", f"one of {PRECISIONS}", self.precision)
         _check(self.max_density_error >= 0, "max_density_error", ">= 0", self.max_density_error)
         for axis in range(DIM):

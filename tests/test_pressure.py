@@ -32,7 +32,7 @@ def test_operator_is_symmetric_positive_definite(cavity_geometry):
     scene, state, pairs, volume, coeff = cavity_geometry
     unknown = state.is_fluid
     assert int(jnp.sum(~state.active)) > 0  # padded slots are part of the system
-    matvec, diagonal, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, None)
+    matvec, diagonal, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, None)
     keys = jax.random.split(jax.random.PRNGKey(0), 4)
     for kx, ky in (keys[:2], keys[2:]):
         x = jax.random.normal(kx, volume.shape)

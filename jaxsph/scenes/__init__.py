@@ -33,7 +33,13 @@ SCENES: dict[str, SceneSpec] = {
         name="lid-driven-cavity",
         doc="unit square cavity with a moving lid; Ghia et al. 1982 centreline data at Re 100",
         parameters=numerics_parameters(
-            nx=50, nx_min=10, re=100.0, t_end=20.0, shifting=True, no_slip=True
+            nx=50,
+            nx_min=10,
+            re=100.0,
+            t_end=20.0,
+            shifting=True,
+            no_slip=True,
+            preconditioner="multigrid",
         ),
         build=cavity.build,
     ),

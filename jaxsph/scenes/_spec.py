@@ -16,7 +16,15 @@ from typing import Any
 import numpy as np
 
 from jaxsph.kernels import KERNELS
-from jaxsph.state import GRADIENT_MODELS, PRECISIONS, WALL_VELOCITY_MODELS, Config, Params, State
+from jaxsph.state import (
+    GRADIENT_MODELS,
+    PRECISIONS,
+    PRECONDITIONERS,
+    WALL_VELOCITY_MODELS,
+    Config,
+    Params,
+    State,
+)
 
 VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
 CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
@@ -105,7 +113,14 @@ class Parameter:
 
 
 def numerics_parameters(
-    *, nx: int, nx_min: int, re: float, t_end: float, shifting: bool, no_slip: bool
+    *,
+    nx: int,
+    nx_min: int,
+    re: float,
+    t_end: float,
+    shifting: bool,
+    no_slip: bool,
+    preconditioner: str = "jacobi",
 ) -> tuple[Parameter, ...]:
     """Parameters shared by the ISPH scenes (defaults differ per scene)."""
     params = [
@@ -163,6 +178,13 @@ def numerics_parameters(
             0.1,
         ),
         Parameter("cg_maxiter", 1000, "PPE iteration budget", int, 1, 100_000),
+        Parameter(
+            "preconditioner",
+            preconditioner,
+            "PPE preconditioner (multigrid: one V-cycle on the cell grids)",
+            str,
+            choices=PRECONDITIONERS,
+        ),
         Parameter(
             "max_neighbors",
             0,
@@ -357,6 +379,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         shifting_taper=values["shifting_taper"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
+        preconditioner=values["preconditioner"],
         precision=values["precision"],
         max_density_error=values["max_density_error"],
         **kwargs,

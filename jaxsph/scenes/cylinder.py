@@ -56,7 +56,13 @@ def parameters() -> tuple[Parameter, ...]:
     shared = [
         p
         for p in numerics_parameters(
-            nx=10, nx_min=4, re=40.0, t_end=40.0, shifting=True, no_slip=True
+            nx=10,
+            nx_min=4,
+            re=40.0,
+            t_end=40.0,
+            shifting=True,
+            no_slip=True,
+            preconditioner="multigrid",
         )
         if p.name != "nx"
     ]

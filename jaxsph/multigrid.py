@@ -1,0 +1,221 @@
+"""Aggregation multigrid preconditioner of the PPE on the cell-list grids.
+
+Aggregates: level 1 lumps the unknowns of each cell of the neighbour search's grid (cells of
+side >= the kernel support, about (support/dx)^2 particles each); every coarser level lumps
+2 x 2 cells (cell ``(i, j)`` -> ``(i // 2, j // 2)``; periodic axes stay periodic) until at
+most ``COARSEST_CELLS`` remain. Prolongation P is piecewise constant and the coarse operators
+are Galerkin, ``A_{l+1} = P^T A_l P``: since every neighbour lies in the 3 x 3 block of a
+particle's cell, each coarse operator is a nine-point stencil on its grid.
+
+The preconditioner is one symmetric V(1,1) cycle from a zero guess: damped Jacobi
+(``OMEGA`` = 2/3) before and after the coarse correction on every level and a dense
+Cholesky solve on the coarsest. It is a fixed symmetric positive-definite linear map, so
+plain preconditioned CG applies (e.g. Vanek, Mandel & Brezina 1996 for aggregation; Saad,
+Iterative Methods for Sparse Linear Systems, 2003, Sec. 13). Where the fine operator has no
+Dirichlet row (closed or periodic boxes) the coarsest matrix gets the same rank-one gauge
+term as the fine one (``pressure.poisson_operator``), which keeps it definite.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import jax.scipy.linalg as jsla
+import numpy as np
+from jaxtyping import Array, Bool, Float, Int
+
+from jaxsph.operators import materialize
+
+OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for these operators
+COARSEST_CELLS = 256  # coarsening stops at or below this many cells (dense Cholesky there)
+CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
+
+
+class Level:
+    """Static index tables of one cell grid (numpy; built once per grid shape)."""
+
+    def __init__(self, shape: tuple[int, int], periodic: tuple[bool, bool]):
+        self.shape, self.periodic = shape, periodic
+        self.size = shape[0] * shape[1]
+        gx, gy = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]), indexing="ij")
+        gx, gy = gx.ravel(), gy.ravel()
+        # neighbour[c, slot]: flat index of the cell at offset slot, or size (a zero pad)
+        self.neighbor = np.empty((self.size, 9), dtype=np.int32)
+        self.coarse_shape = tuple((n + 1) // 2 for n in shape)
+        coarse_ny = self.coarse_shape[1]
+        # destination of stencil entry (c, slot) in the coarse stencil (flat), or a dump slot
+        self.coarse_slot = np.empty((self.size, 9), dtype=np.int32)
+        dump = self.coarse_shape[0] * coarse_ny * 9
+        for slot in range(9):
+            ox, oy = divmod(slot, 3)
+            tx, ty = gx + ox - 1, gy + oy - 1
+            ok = np.ones(self.size, dtype=bool)
+            for t, n, per in ((tx, shape[0], periodic[0]), (ty, shape[1], periodic[1])):
+                if per:
+                    t %= n
+                else:
+                    ok &= (t >= 0) & (t < n)
+            tx, ty = np.clip(tx, 0, shape[0] - 1), np.clip(ty, 0, shape[1] - 1)
+            self.neighbor[:, slot] = np.where(ok, tx * shape[1] + ty, self.size)
+            offsets = []
+            for p, q, nc, per in (
+                (gx // 2, tx // 2, self.coarse_shape[0], periodic[0]),
+                (gy // 2, ty // 2, coarse_ny, periodic[1]),
+            ):
+                d = q - p
+                if per and nc >= 3:  # wrap to -1, 0, 1 (on 1 or 2 cells they alias anyway)
+                    d = (d + 1) % nc - 1
+                offsets.append(d)
+            coarse = (gx // 2) * coarse_ny + gy // 2
+            dest = coarse * 9 + 3 * (offsets[0] + 1) + offsets[1] + 1
+            self.coarse_slot[:, slot] = np.where(ok, dest, dump)
+        self.parent = ((gx // 2) * coarse_ny + gy // 2).astype(np.int32)
+
+
+@functools.lru_cache(maxsize=32)
+def hierarchy(shape: tuple[int, int], periodic: tuple[bool, bool]) -> tuple[Level, ...]:
+    """Grids from the cell list's (``shape``) down to at most ``COARSEST_CELLS`` cells."""
+    levels = [Level(shape, periodic)]
+    while levels[-1].size > COARSEST_CELLS:
+        levels.append(Level(levels[-1].coarse_shape, periodic))
+    return tuple(levels)
+
+
+def flat_cell_offsets(shape, periodic, cell_i: Array, cell_j: Array):
+    """Stencil slot (0-8) of the offset from cell i to cell j (neighbouring cells)."""
+    ny = shape[1]
+    slots = []
+    for a, b, n, per in (
+        (cell_i // ny, cell_j // ny, shape[0], periodic[0]),
+        (cell_i % ny, cell_j % ny, shape[1], periodic[1]),
+    ):
+        d = b - a
+        if per:
+            d = jnp.where(d > 1, d - n, jnp.where(d < -1, d + n, d))
+        slots.append(jnp.clip(d, -1, 1) + 1)
+    return 3 * slots[0] + slots[1]
+
+
+def stencil_apply(level: Level, stencil: Float[Array, "c 9"], x: Float[Array, " c"]):
+    """(A x)_c = sum over slots of A[c, slot] x[neighbour of c at slot]."""
+    padded = materialize(jnp.concatenate([x, jnp.zeros(1, dtype=x.dtype)]))
+    return jnp.sum(stencil * padded[jnp.asarray(level.neighbor)], axis=1)
+
+
+def coarsen(level: Level, stencil: Float[Array, "c 9"]) -> Float[Array, "cc 9"]:
+    """Galerkin stencil of the next grid (2 x 2 aggregation)."""
+    n_coarse = level.coarse_shape[0] * level.coarse_shape[1]
+    flat = jnp.zeros(n_coarse * 9 + 1, dtype=stencil.dtype)
+    flat = flat.at[jnp.asarray(level.coarse_slot).ravel()].add(stencil.ravel())
+    return flat[:-1].reshape(n_coarse, 9)
+
+
+def restrict(level: Level, r: Float[Array, " c"]) -> Float[Array, " cc"]:
+    """P^T r: sums over the 2 x 2 cells of each coarse cell."""
+    n_coarse = level.coarse_shape[0] * level.coarse_shape[1]
+    return jnp.zeros(n_coarse, dtype=r.dtype).at[jnp.asarray(level.parent)].add(r)
+
+
+def dense_matrix(level: Level, stencil: Float[Array, "c 9"]) -> Float[Array, "c c"]:
+    """The stencil as a dense matrix (for the coarsest grid's Cholesky factor)."""
+    rows = jnp.repeat(jnp.arange(level.size), 9)
+    dense = jnp.zeros((level.size, level.size + 1), dtype=stencil.dtype)
+    dense = dense.at[rows, jnp.asarray(level.neighbor).ravel()].add(stencil.ravel())
+    return dense[:, :-1]
+
+
+def galerkin_stencils(
+    levels: tuple[Level, ...],
+    diagonal: Float[Array, " n"],
+    to_unknown: Float[Array, "n k"],
+    index: Int[Array, "n k"],
+    cell: Int[Array, " n"],
+    unknown: Bool[Array, " n"],
+) -> list[Float[Array, "c 9"]]:
+    """Stencils ``P^T A P`` of every level: level 1 sums each cell's rows of A, whose
+    couplings land on the slot of the neighbour's cell; coarser levels by ``coarsen``."""
+    grid = levels[0]
+    n_cells = grid.size
+    cell = jnp.where(unknown, cell, n_cells)  # non-unknown rows take part in no aggregate
+    slot = flat_cell_offsets(grid.shape, grid.periodic, cell[:, None], cell[index])
+    dest = jnp.where(unknown[:, None], cell[:, None] * 9 + slot, n_cells * 9)
+    flat = jnp.zeros(n_cells * 9 + 1, dtype=diagonal.dtype)
+    flat = flat.at[dest.ravel()].add(-to_unknown.ravel())
+    flat = flat.at[jnp.where(unknown, cell * 9 + CENTRE, n_cells * 9)].add(diagonal)
+    stencils = [flat[:-1].reshape(n_cells, 9)]
+    for level in levels[:-1]:
+        stencils.append(coarsen(level, stencils[-1]))
+    return stencils
+
+
+def v_cycle_preconditioner(
+    shape: tuple[int, int],
+    periodic: tuple[bool, bool],
+    matvec,
+    diagonal: Float[Array, " n"],
+    to_unknown: Float[Array, "n k"],
+    index: Int[Array, "n k"],
+    cell: Int[Array, " n"],
+    unknown: Bool[Array, " n"],
+    gauge: bool,
+):
+    """The V-cycle ``r -> M^-1 r`` for the PPE operator of ``pressure.poisson_operator``.
+
+    Args:
+        shape, periodic: the cell-list grid (``Config.cells_per_axis``, ``Config.periodic``).
+        matvec, diagonal: the fine operator and its diagonal (identity rows off ``unknown``).
+        to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
+        index: [N, K] neighbour indices.
+        cell: [N] flat cell of each particle (``Neighbors.cell``).
+        unknown: [N] rows solved for.
+        gauge: the fine operator carries the rank-one gauge term (no Dirichlet row).
+    """
+    levels = hierarchy(shape, periodic)
+    n_cells = levels[0].size
+    stencils = galerkin_stencils(levels, diagonal, to_unknown, index, cell, unknown)
+    cell = jnp.where(unknown, cell, n_cells)
+
+    def safe_diagonal(stencil):
+        d = stencil[:, CENTRE]
+        return jnp.where(d > 0, d, 1.0)  # empty cells: r = 0 there, any scale will do
+
+    diagonals = [safe_diagonal(s) for s in stencils]
+    coarsest, top = levels[-1], stencils[-1]
+    dense = dense_matrix(coarsest, top)
+    empty = top[:, CENTRE] <= 0
+    dense = dense + jnp.diag(jnp.where(empty, 1.0, 0.0))
+    if gauge:
+        occupied = (~empty).astype(dense.dtype)
+        eps = jnp.sum(jnp.where(empty, 0.0, top[:, CENTRE])) / jnp.maximum(jnp.sum(occupied), 1)
+        dense = dense + eps * jnp.outer(occupied, occupied) / jnp.maximum(jnp.sum(occupied), 1)
+    factor = jsla.cho_factor(dense, lower=True)
+
+    def smooth(apply, d, r, x):
+        return x + OMEGA * (r - apply(x)) / d
+
+    def cycle(depth: int, r):
+        level = levels[depth]
+        if depth == len(levels) - 1:
+            return jsla.cho_solve(factor, r)
+        stencil, d = stencils[depth], diagonals[depth]
+
+        def apply(x):
+            return stencil_apply(level, stencil, x)
+
+        x = OMEGA * r / d
+        e = cycle(depth + 1, restrict(level, r - apply(x)))
+        x = x + materialize(e)[jnp.asarray(level.parent)]
+        return smooth(apply, d, r, x)
+
+    def precondition(r):
+        x = jnp.where(unknown, OMEGA * r / diagonal, 0.0)
+        coarse_r = jnp.zeros(n_cells + 1, dtype=r.dtype).at[cell].add(r - matvec(x))
+        e = materialize(jnp.concatenate([cycle(0, coarse_r[:-1]), jnp.zeros(1, dtype=r.dtype)]))
+        # every gathered vector is materialised first: XLA's fusion would otherwise recompute
+        # it once per gathered element (``operators.materialize``)
+        x = materialize(x + jnp.where(unknown, e[cell], 0.0))
+        x = jnp.where(unknown, smooth(matvec, diagonal, r, x), 0.0)
+        return jnp.where(unknown, x, r)
+
+    return precondition

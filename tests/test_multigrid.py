@@ -1,0 +1,184 @@
+"""The multigrid preconditioner: Galerkin stencils, SPD, faster CG, same solution and gradient."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import multigrid, operators, pressure, scenes
+from jaxsph.integrate import particle_volume
+from jaxsph.neighbors import find_neighbors
+from jaxsph.state import Kind
+
+
+def jittered_problem(name: str, values: dict):
+    """PPE pieces of a scene with its fluid jittered by 0.15 dx."""
+    scene = scenes.build(name, values)
+    state, config = scene.state, scene.config
+    rng = np.random.default_rng(3)
+    jitter = rng.uniform(-0.15, 0.15, state.position.shape) * config.dx
+    x = jnp.where(state.is_fluid[:, None], state.position + jitter, state.position)
+    state = state.__class__(**{**state.__dict__, "position": x})
+    nbrs = find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, nbrs)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, scene.params)
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
+    grid = pressure.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
+    return state, config, pairs, volume, coeff, fixed, grid
+
+
+PROBLEMS = {
+    # closed box with walls (gauge, no Dirichlet row), spare inactive slots; 18 x 18 cells
+    "cavity": ("lid-driven-cavity", {"nx": 40, "capacity": 2400}),
+    # periodic box whose odd cell grid (19 x 19 -> 10 x 10) wraps at the coarse level too
+    "periodic": ("taylor-green", {"nx": 50}),
+    # channel with walls, inflow (Neumann) and outflow (Dirichlet) rows; 29 x 19 cells
+    "channel": ("cylinder", {"resolution": 6}),
+}
+
+
+@pytest.fixture(scope="module", params=sorted(PROBLEMS))
+def problem(request):
+    name, values = PROBLEMS[request.param]
+    return (request.param, *jittered_problem(name, values))
+
+
+def test_coarse_stencils_are_the_galerkin_products(problem):
+    """stencil_l x = P_l^T A P_l x for random coarse vectors, level by level."""
+    _, state, config, pairs, volume, coeff, fixed, grid = problem
+    unknown = state.is_fluid
+    matvec, diagonal, _, to_unknown = pressure.poisson_operator(
+        pairs, coeff, volume, unknown, fixed
+    )
+    levels = multigrid.hierarchy(grid.shape, grid.periodic)
+    stencils = multigrid.galerkin_stencils(
+        levels, diagonal, to_unknown, pairs.index, grid.cell, unknown
+    )
+    n_cells = levels[0].size
+    cell = jnp.where(unknown, grid.cell, n_cells)
+    key = jax.random.PRNGKey(0)
+
+    def fine_galerkin(x_c):  # P^T A P x_c on the particles (A without the gauge's rank one)
+        x = jnp.where(unknown, jnp.concatenate([x_c, jnp.zeros(1)])[cell], 0.0)
+        ax = diagonal * x - jnp.sum(to_unknown * x[pairs.index], axis=1)
+        return jnp.zeros(n_cells + 1).at[cell].add(jnp.where(unknown, ax, 0.0))[:-1]
+
+    x_c = jax.random.normal(key, (n_cells,))
+    expected = fine_galerkin(x_c)
+    got = multigrid.stencil_apply(levels[0], stencils[0], x_c)
+    np.testing.assert_allclose(
+        got, expected, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(expected)))
+    )
+    pairs_of_levels = zip(levels, levels[1:], stencils, stencils[1:], strict=False)
+    for fine, coarse, s_fine, s_coarse in pairs_of_levels:
+        key, sub = jax.random.split(key)
+        y = jax.random.normal(sub, (coarse.size,))
+        expected = multigrid.restrict(
+            fine, multigrid.stencil_apply(fine, s_fine, y[jnp.asarray(fine.parent)])
+        )
+        got = multigrid.stencil_apply(coarse, s_coarse, y)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(got))))
+    assert len(levels) >= 2 and levels[-1].size <= multigrid.COARSEST_CELLS
+
+
+def preconditioner(problem):
+    _, state, config, pairs, volume, coeff, fixed, grid = problem
+    unknown = state.is_fluid
+    matvec, diagonal, _, to_unknown = pressure.poisson_operator(
+        pairs, coeff, volume, unknown, fixed
+    )
+    return jax.jit(
+        multigrid.v_cycle_preconditioner(
+            grid.shape,
+            grid.periodic,
+            matvec,
+            diagonal,
+            to_unknown,
+            pairs.index,
+            grid.cell,
+            unknown,
+            gauge=fixed is None,
+        )
+    )
+
+
+def test_v_cycle_is_symmetric_positive_definite(problem):
+    precondition = preconditioner(problem)
+    n = problem[4].shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(1), 6)
+    for kx, ky in zip(keys[::2], keys[1::2], strict=True):
+        x, y = jax.random.normal(kx, (n,)), jax.random.normal(ky, (n,))
+        lhs, rhs = jnp.dot(precondition(x), y), jnp.dot(x, precondition(y))
+        assert abs(float(lhs - rhs)) <= 1e-11 * float(jnp.abs(precondition(x)).sum() * 10)
+        assert float(jnp.dot(x, precondition(x))) > 0
+
+
+def solve(problem, source, *, use_grid, tol, maxiter, coeff=None, volume=None):
+    _, state, config, pairs, volume0, coeff0, fixed, grid = problem
+    return pressure.solve_pressure(
+        pairs,
+        coeff0 if coeff is None else coeff,
+        volume0 if volume is None else volume,
+        source,
+        unknown=state.is_fluid,
+        x0=jnp.zeros_like(volume0),
+        tol=tol,
+        maxiter=maxiter,
+        fixed=fixed,
+        grid=grid if use_grid else None,
+    )
+
+
+def smooth_source(state):
+    x, y = state.position[:, 0], state.position[:, 1]
+    return jnp.where(state.is_fluid, jnp.sin(3.0 * x / x.max()) * jnp.cos(2.0 * y / y.max()), 0)
+
+
+@pytest.mark.parametrize("name", ["cavity", "channel"])
+def test_multigrid_cg_reaches_the_jacobi_solution_in_fewer_iterations(name):
+    problem = (name, *jittered_problem(*PROBLEMS[name]))
+    state = problem[1]
+    source = 1e3 * smooth_source(state)
+    reference, res_ref = solve(problem, source, use_grid=False, tol=1e-12, maxiter=20_000)
+    assert float(res_ref) < 1e-11
+    budget = 25
+    p_mg, res_mg = solve(problem, source, use_grid=True, tol=1e-8, maxiter=budget)
+    _, res_jacobi = solve(problem, source, use_grid=False, tol=1e-8, maxiter=budget)
+    print(
+        f"{name}: residual after {budget} iterations: multigrid {float(res_mg):.1e}, "
+        f"Jacobi {float(res_jacobi):.1e}"
+    )
+    assert float(res_mg) <= 1.5e-8
+    assert float(res_jacobi) > 100 * float(res_mg)
+    scale = float(jnp.max(jnp.abs(reference)))
+    assert float(jnp.max(jnp.abs(p_mg - reference))) < 1e-6 * scale
+
+
+def test_gradient_through_the_multigrid_solve_matches_finite_differences():
+    """d/dtheta of sum(w p) with the volumes scaled by (1 + theta s): the adjoint solve of
+    custom_linear_solve is preconditioned by the same V-cycle."""
+    problem = ("channel", *jittered_problem(*PROBLEMS["channel"]))
+    _, state, config, pairs, volume, coeff, fixed, grid = problem
+    source = 1e3 * smooth_source(state)
+    s = jnp.sin(7.0 * state.position[:, 1])
+    w = jnp.cos(5.0 * state.position[:, 0])
+
+    def objective(theta, use_grid):
+        v = volume * (1.0 + theta * s)
+        c = operators.laplacian_coefficients(config, pairs, v)
+        p, _ = solve(problem, source, use_grid=use_grid, tol=1e-12, maxiter=5000, coeff=c, volume=v)
+        return jnp.sum(jnp.where(state.is_fluid, w * p, 0.0))
+
+    grad_mg = float(jax.grad(objective)(0.0, True))
+    grad_jacobi = float(jax.grad(objective)(0.0, False))
+    step = 1e-5
+    fd = (objective(step, True) - objective(-step, True)) / (2 * step)
+    assert abs(grad_mg - grad_jacobi) <= 1e-8 * abs(grad_jacobi)
+    assert abs(grad_mg - float(fd)) <= 1e-6 * abs(grad_mg)
+
+
+def test_unknown_preconditioner_is_rejected_by_name():
+    with pytest.raises(scenes.ParameterError, match="preconditioner"):
+        scenes.build("cylinder", {"preconditioner": "ilu"})
