@@ -1,20 +1,20 @@
 """Benchmark harness: time per ISPH step, split by phase, per particle count and precision.
 
 ``bench_case(scene, n, precision)`` builds the scene at about ``n`` particles (taylor-green:
-nx = sqrt(n); cylinder: the resolution that gives about n), runs 10 warm-up steps so the
-state is mid-run (warm-started CG, shifted lattice), then times jitted functions, each the
-median of ``repeats`` calls after a warm-up call (compile time excluded, reported apart):
+nx = sqrt(n); cylinder: the resolution that gives about n) and runs 10 warm-up steps so the
+state is mid-run (warm-started CG, shifted lattice). Then:
 
-* ``step_ms``: the whole step, as a 10-step rollout / 10 (what a run costs);
-* ``neighbors_ms``: cell list + neighbour array;
-* ``operators_ms``: pair geometry, summation density, correction matrix, Laplacian
-  coefficients and divergence (the kernel sums the step evaluates once);
-* ``ppe_ms`` (warm start from the previous pressure) and ``ppe_cold_ms`` (from zero), with
-  the true relative residual reached and the iteration budget: the step's solve (its
-  preconditioner, the outflow's Dirichlet rows), with the divergence of u as the source;
-* ``shifting_ms`` (when the scene shifts): pair geometry, density, correction matrix, shift
-  and Taylor correction;
-* ``rest_ms``: step minus the timed phases (predictor, corrector, boundaries, diagnostics).
+* ``step_ms``: the whole step, a 10-step rollout / 10, median of ``repeats`` calls (what a run
+  costs; compile time excluded, reported apart);
+* the split of that fused step by phase, from a ``jax.profiler`` trace (``phase_times``):
+  ``neighbors_ms`` (cell list, neighbour array), ``shifting_ms`` (when the scene shifts),
+  ``ppe_ms`` (the step's CG solve, its preconditioner included), ``boundaries_ms`` (buffers,
+  free-slip walls, wall pressure), ``diagnostics_ms`` (forces, channel balance, wake probe,
+  health checks) and ``operators_ms`` (the rest: kernel sums, predictor, corrector, drifts);
+  ``rest_ms`` is the step minus their sum (dispatch and waits; negative where the two threads'
+  thunks overlap);
+* ``ppe_cold_ms``: the step's PPE alone from a zero start (divergence of u as the source);
+* ``cg_residual``: the largest true relative residual of the timed steps.
 
 Also XLA's memory estimate of the compiled rollout and its compile time. Benchmarks are never
 timed tests; the CLI is ``jaxsph bench``.
@@ -22,8 +22,13 @@ timed tests; the CLI is ``jaxsph bench``.
 
 from __future__ import annotations
 
+import gzip
+import json
 import math
+import pathlib
+import re
 import statistics
+import tempfile
 import time
 
 import jax
@@ -35,7 +40,6 @@ from jaxsph.integrate import (
     particle_volume,
     pressure_rows,
     rollout,
-    shift_particles,
     uses_correction,
 )
 from jaxsph.neighbors import find_neighbors
@@ -43,6 +47,9 @@ from jaxsph.state import Kind
 
 WARM_STEPS = 10
 SCENES = ("taylor-green", "cylinder")
+# the jax.named_scope of the step's phases (neighbors.find_neighbors, integrate.shift_particles,
+# pressure.solve_pressure, the boundary and diagnostic functions); the rest is "operators"
+PHASES = ("neighbours", "shifting", "ppe", "boundaries", "diagnostics")
 
 
 def median_time(fn, *args, repeats: int) -> float:
@@ -54,6 +61,56 @@ def median_time(fn, *args, repeats: int) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def instruction_phases(hlo_text: str) -> dict[str, tuple[str, str]]:
+    """HLO instruction name -> (opcode, phase) of a compiled module's text.
+
+    The phase is the innermost of ``PHASES`` in the instruction's ``op_name`` (the
+    ``jax.named_scope`` of the step's functions), "operators" where it names none. XLA drops
+    the metadata of some instructions (e.g. the single-op fusions of CG's vector updates);
+    those take the phase of their computation when all its other instructions share one.
+    """
+    phase_of = {}
+    for block in re.split(r"\n(?=\S)", hlo_text):  # a computation starts at column 0
+        rows, seen = [], set()
+        rows_text = re.finditer(
+            r"^\s*(?:ROOT )?%?([\w.\-]+) = (?:\([^)]*\)|\S+) ([\w\-]+)\(.*$", block, re.M
+        )
+        for m in rows_text:
+            op_name = re.search(r'op_name="([^"]*)"', m.group(0))
+            phase = None
+            if op_name:
+                named = [part for part in op_name.group(1).split("/") if part in PHASES]
+                phase = named[-1] if named else "operators"
+                seen.add(phase)
+            rows.append((m.group(1), m.group(2), phase))
+        common = seen.pop() if len(seen) == 1 else "operators"
+        for name, opcode, phase in rows:
+            phase_of[name] = (opcode, phase or common)
+    return phase_of
+
+
+def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
+    """Seconds per step in each phase of the fused rollout ``compiled(state)`` (``WARM_STEPS``
+    steps): a ``jax.profiler`` trace of ``repeats`` calls, each XLA thunk's duration credited
+    to its instruction's phase (``instruction_phases``). Control-flow thunks (while,
+    conditional, call) contain others and are skipped. Thunks on the two threads can overlap,
+    so the phases may add up to more than the step."""
+    phase_of = instruction_phases(compiled.as_text())
+    totals = dict.fromkeys((*PHASES, "operators"), 0.0)
+    with tempfile.TemporaryDirectory() as folder:
+        with jax.profiler.trace(folder, create_perfetto_trace=True):
+            for _ in range(repeats):
+                jax.block_until_ready(compiled(state))
+        (path,) = pathlib.Path(folder).rglob("perfetto_trace.json.gz")
+        with gzip.open(path) as f:
+            events = json.load(f)["traceEvents"]
+    for event in events:
+        opcode, phase = phase_of.get(event.get("name"), (None, None))
+        if event.get("ph") == "X" and phase and opcode not in ("while", "conditional", "call"):
+            totals[phase] += event["dur"] * 1e-6 / (repeats * WARM_STEPS)
+    return totals
 
 
 def build(scene: str, n: int, precision: str, overrides: dict | None = None):
@@ -85,25 +142,23 @@ def bench_case(
     state, _, _ = compiled(built.state)
     step_s = median_time(compiled, state, repeats=repeats) / WARM_STEPS
 
-    # every phase is a jitted function of its inputs (closed-over arrays would be compiled in
-    # as constants, which XLA folds and fuses differently from the step)
-    nbr = jax.jit(lambda x, active: find_neighbors(config, x, active))
-    t_nbr = median_time(nbr, state.position, state.active, repeats=repeats)
-    neighbors = nbr(state.position, state.active)
+    phases = phase_times(compiled, state, repeats=repeats)
+    _, history, _ = compiled(state)
+    residual = float(jnp.max(history.cg_residual))
 
-    def kernel_sums(state, neighbors):
-        pairs = operators.pair_geometry(config, state.position, neighbors)
-        rho = operators.summation_density(config, pairs, state.mass, state.active)
-        volume, _ = particle_volume(config, state, rho, params)
-        _, grad_kernel = kernel_gradient_for(config, pairs, volume)
-        coeff = operators.laplacian_coefficients(config, pairs, volume)
-        div = operators.divergence(pairs, state.velocity, volume, grad_kernel)
-        return pairs, volume, coeff, div
-
-    kernel_sums = jax.jit(kernel_sums)
-    t_ops = median_time(kernel_sums, state, neighbors, repeats=repeats)
-    pairs, volume, coeff, div = kernel_sums(state, neighbors)
-    source = params.density / params.dt * div
+    # the PPE alone from a cold start (jitted on its inputs: closed-over arrays would be
+    # compiled in as constants, which XLA folds and fuses differently from the step)
+    neighbors = find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, neighbors)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, params)
+    _, grad_kernel = kernel_gradient_for(config, pairs, volume)
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    source = (
+        params.density
+        / params.dt
+        * operators.divergence(pairs, state.velocity, volume, grad_kernel)
+    )
 
     def solve(x0, pairs, coeff, volume, source, state, neighbors):
         return pressure.solve_pressure(
@@ -118,21 +173,8 @@ def bench_case(
             **pressure_rows(config, state, neighbors),
         )
 
-    solve = jax.jit(solve)
     system = (pairs, coeff, volume, source, state, neighbors)
-    t_warm = median_time(solve, state.pressure, *system, repeats=repeats)
-    t_cold = median_time(solve, jnp.zeros_like(state.pressure), *system, repeats=repeats)
-    residual = float(solve(state.pressure, *system)[1])
-    timed = t_nbr + t_ops + t_warm
-    t_shift = None
-    if config.shifting:
-        shift = jax.jit(
-            lambda s, nbrs: shift_particles(
-                config, s, operators.pair_geometry(config, s.position, nbrs), params
-            )
-        )
-        t_shift = median_time(shift, state, neighbors, repeats=repeats)
-        timed += t_shift
+    t_cold = median_time(jax.jit(solve), jnp.zeros_like(state.pressure), *system, repeats=repeats)
     particles = int(jnp.sum(state.kind != Kind.INACTIVE))
     return {
         "scene": scene,
@@ -145,12 +187,14 @@ def bench_case(
         "cg_residual": residual,
         "step_ms": 1e3 * step_s,
         "us_per_particle_step": 1e6 * step_s / particles,
-        "neighbors_ms": 1e3 * t_nbr,
-        "operators_ms": 1e3 * t_ops,
-        "ppe_ms": 1e3 * t_warm,
+        "neighbors_ms": 1e3 * phases["neighbours"],
+        "operators_ms": 1e3 * phases["operators"],
+        "ppe_ms": 1e3 * phases["ppe"],
         "ppe_cold_ms": 1e3 * t_cold,
-        "shifting_ms": None if t_shift is None else 1e3 * t_shift,
-        "rest_ms": 1e3 * (step_s - timed),
+        "shifting_ms": 1e3 * phases["shifting"] if config.shifting else None,
+        "boundaries_ms": 1e3 * phases["boundaries"],
+        "diagnostics_ms": 1e3 * phases["diagnostics"],
+        "rest_ms": 1e3 * (step_s - sum(phases.values())),
         "memory_mib": (memory.temp_size_in_bytes + memory.argument_size_in_bytes) / 2**20,
         "compile_s": compile_s,
         "device": str(jax.devices()[0]),
@@ -167,6 +211,8 @@ COLUMNS = (
     ("ppe_ms", "PPE ms", "{:.1f}"),
     ("ppe_cold_ms", "PPE cold ms", "{:.1f}"),
     ("shifting_ms", "shifting ms", "{:.1f}"),
+    ("boundaries_ms", "boundaries ms", "{:.1f}"),
+    ("diagnostics_ms", "diagnostics ms", "{:.1f}"),
     ("rest_ms", "rest ms", "{:.1f}"),
     ("cg_residual", "CG residual", "{:.1e}"),
     ("memory_mib", "memory MiB", "{:.0f}"),

@@ -35,6 +35,7 @@ from __future__ import annotations
 import abc
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
@@ -166,6 +167,7 @@ def free_slip_velocity(
     return mean - jnp.sum(mean * normal, axis=-1, keepdims=True) * normal, has_fluid
 
 
+@jax.named_scope("boundaries")
 def extrapolate_wall_pressure(
     pairs,
     pressure: Float[Array, " n"],

@@ -196,6 +196,7 @@ class LineProbe:
         return self.x_start + (jnp.arange(self.n_bins) + 0.5) * self.bin_width
 
 
+@jax.named_scope("diagnostics")
 def line_sums(probe: LineProbe, position, u_x, volume, fluid):
     """Per-bin ``(sum V u_x, sum V)`` of the fluid particles in the probe's strip."""
     rel = (position[:, 0] - probe.x_start) / probe.bin_width

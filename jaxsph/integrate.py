@@ -134,6 +134,7 @@ def body_reference_pressure(state: State, pairs, pressure, body_j):
     return total / jnp.maximum(jnp.sum(sel), 1)
 
 
+@jax.named_scope("diagnostics")
 def body_force(state: State, terms, body_j):
     """Force on a body: minus the sum over fluid i of m_i times its acceleration terms from the
     body's particles (Newton's third law for pair forces)."""
@@ -141,6 +142,7 @@ def body_force(state: State, terms, body_j):
     return -jnp.sum(jnp.where(state.is_fluid[:, None], state.mass[:, None] * per_particle, 0), 0)
 
 
+@jax.named_scope("shifting")
 def shift_particles(config: Config, state: State, pairs, params: Params) -> State:
     """Xu et al. (2009) shifting of fluid particles with the Taylor correction of u and p."""
     fluid = state.is_fluid
@@ -326,6 +328,7 @@ def make_step(config: Config):
     return step
 
 
+@jax.named_scope("boundaries")
 def free_slip_walls(config: Config, state: State, pairs):
     """Velocities with the particles of free-slip solids moving tangentially with the fluid
     around them (``boundaries.free_slip_velocity``; normal from the gradient of the solid's
@@ -343,6 +346,7 @@ def free_slip_walls(config: Config, state: State, pairs):
     return velocity
 
 
+@jax.named_scope("boundaries")
 def buffer_velocity(config: Config, state: State, params: Params):
     """Velocities of buffer particles at the start of a step.
 
@@ -377,6 +381,7 @@ def buffer_velocity(config: Config, state: State, params: Params):
     return jnp.where(outflow[:, None], mean[row], u)
 
 
+@jax.named_scope("boundaries")
 def buffer_transitions(buffers, state: State, params: Params) -> State:
     """Kind changes at the channel buffers, with slot recycling (fixed capacity).
 
@@ -425,6 +430,7 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
     )
 
 
+@jax.named_scope("diagnostics")
 def channel_balance(config: Config, state: State, params: Params):
     """Terms of the channel's x-momentum balance between the sections x_1 < x_2.
 
@@ -474,6 +480,7 @@ def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
     )
 
 
+@jax.named_scope("diagnostics")
 def health_bits(config: Config, state: State, x_new, u_new, residual, density_error) -> Array:
     """Status bits for non-finite values, escaped particles, an unconverged PPE and (when
     ``config.max_density_error`` > 0) a density error above it."""

@@ -77,6 +77,7 @@ def cell_coordinates(config: Config, x: Float[Array, "n 2"]) -> Int[Array, "n 2"
     return jnp.stack(cols, axis=-1)
 
 
+@jax.named_scope("neighbours")
 def find_neighbors(
     config: Config,
     position: Float[Array, "n 2"],

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import jax.scipy.sparse.linalg as jsl
 from jaxtyping import Array, Bool, Float, Int
@@ -88,6 +89,7 @@ def poisson_operator(
     return matvec, diagonal, a_ij, to_unknown
 
 
+@jax.named_scope("ppe")
 def solve_pressure(
     pairs: Pairs,
     laplacian_coeff: Float[Array, "n k"],

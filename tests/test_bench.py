@@ -16,8 +16,10 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     )
     (row,) = json.loads((out / "bench.json").read_text())
     assert row["particles"] == 144 and row["precision"] == "float64"
+    # every phase of the fused step is found in the profiler trace (TGV: no boundaries)
     for key in ("step_ms", "neighbors_ms", "operators_ms", "ppe_ms", "shifting_ms", "compile_s"):
         assert row[key] > 0, key
+    assert row["diagnostics_ms"] > 0 and row["boundaries_ms"] == 0
     assert row["cg_residual"] <= 10 * row["cg_tol"]
     assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
     table = (out / "bench.md").read_text().splitlines()
@@ -36,3 +38,28 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
 def test_bench_bad_input_exits_2(args, message, capsys):
     assert main(["bench", *args]) == EXIT_BAD_INPUT
     assert message in capsys.readouterr().err
+
+
+def test_instruction_phases_follow_the_named_scopes():
+    """HLO instructions map to the innermost phase scope; tuple-typed ops (sort) and loop
+    bodies included; unscoped work is "operators"."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsph.bench import instruction_phases
+
+    def f(x, k):
+        with jax.named_scope("ppe"):
+            y = jax.lax.fori_loop(0, 3, lambda i, v: jnp.sin(v) * 1.1, x)
+        with jax.named_scope("neighbours"):
+            _, order = jax.lax.sort((k, jnp.arange(k.shape[0])), num_keys=1)
+        return y * 2.0 + order
+
+    x, k = jnp.linspace(0.0, 1.0, 64), jnp.arange(64)[::-1]
+    phases = instruction_phases(jax.jit(f).lower(x, k).compile().as_text())
+    by_opcode = {}
+    for opcode, phase in phases.values():
+        by_opcode.setdefault(opcode, set()).add(phase)
+    assert by_opcode["sort"] == {"neighbours"}
+    assert by_opcode["while"] == {"ppe"}
+    assert set().union(*by_opcode.values()) <= {"ppe", "neighbours", "operators"}
