@@ -49,14 +49,17 @@ class Level:
         dump = self.coarse_shape[0] * coarse_ny * 9
         for slot in range(9):
             ox, oy = divmod(slot, 3)
-            tx, ty = gx + ox - 1, gy + oy - 1
-            ok = np.ones(self.size, dtype=bool)
-            for t, n, per in ((tx, shape[0], periodic[0]), (ty, shape[1], periodic[1])):
+            target, ok = [], np.ones(self.size, dtype=bool)
+            for t, n, per in (
+                (gx + ox - 1, shape[0], periodic[0]),
+                (gy + oy - 1, shape[1], periodic[1]),
+            ):
                 if per:
-                    t %= n
+                    t = t % n
                 else:
                     ok &= (t >= 0) & (t < n)
-            tx, ty = np.clip(tx, 0, shape[0] - 1), np.clip(ty, 0, shape[1] - 1)
+                target.append(np.clip(t, 0, n - 1))
+            tx, ty = target
             self.neighbor[:, slot] = np.where(ok, tx * shape[1] + ty, self.size)
             offsets = []
             for p, q, nc, per in (
