@@ -8,8 +8,8 @@ are Galerkin, ``A_{l+1} = P^T A_l P``: since every neighbour lies in the 3 x 3 b
 particle's cell, each coarse operator is a nine-point stencil on its grid.
 
 The preconditioner is one symmetric V(1,1) cycle from a zero guess: damped Jacobi
-(``OMEGA`` = 2/3) before and after the coarse correction on every level and the exact
-inverse (Cholesky) on the coarsest. It is a fixed symmetric positive-definite linear map, so
+(``OMEGA`` = 2/3) before and after the coarse correction on every level and a dense
+Cholesky solve on the coarsest. It is a fixed symmetric positive-definite linear map, so
 plain preconditioned CG applies (e.g. Vanek, Mandel & Brezina 1996 for aggregation; Saad,
 Iterative Methods for Sparse Linear Systems, 2003, Sec. 13). Where the fine operator has no
 Dirichlet row (closed or periodic boxes) the coarsest matrix gets the same rank-one gauge
@@ -192,9 +192,7 @@ def v_cycle_preconditioner(
         occupied = (~empty).astype(dense.dtype)
         eps = jnp.sum(jnp.where(empty, 0.0, top[:, CENTRE])) / jnp.maximum(jnp.sum(occupied), 1)
         dense = dense + eps * jnp.outer(occupied, occupied) / jnp.maximum(jnp.sum(occupied), 1)
-    # the explicit inverse: each V-cycle then costs one dense matvec on the coarsest grid
-    # instead of two triangular solves (LAPACK custom calls, each a thread hand-off)
-    inverse = jsla.cho_solve(jsla.cho_factor(dense, lower=True), jnp.eye(coarsest.size))
+    factor = jsla.cho_factor(dense, lower=True)
 
     def smooth(apply, d, r, x):
         return x + OMEGA * (r - apply(x)) / d
@@ -202,7 +200,7 @@ def v_cycle_preconditioner(
     def cycle(depth: int, r):
         level = levels[depth]
         if depth == len(levels) - 1:
-            return inverse @ r
+            return jsla.cho_solve(factor, r)
         stencil, d = stencils[depth], diagonals[depth]
 
         def apply(x):

@@ -182,3 +182,14 @@ def test_gradient_through_the_multigrid_solve_matches_finite_differences():
 def test_unknown_preconditioner_is_rejected_by_name():
     with pytest.raises(scenes.ParameterError, match="preconditioner"):
         scenes.build("cylinder", {"preconditioner": "ilu"})
+
+
+def test_float32_step_keeps_its_precision_through_the_v_cycle():
+    """A float32 cylinder step with the multigrid PPE runs and stays float32 (CG's loop carry
+    must keep its dtype)."""
+    from jaxsph.integrate import rollout
+
+    scene = scenes.build("cylinder", {"resolution": 6, "precision": "float32"})
+    state, history, _ = jax.jit(lambda s: rollout(scene.config, s, scene.params, 2))(scene.state)
+    assert state.pressure.dtype == jnp.float32
+    assert int(state.status) == 0 and float(jnp.max(history.cg_residual)) < 1e-3
