@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from jaxsph import boundaries, diagnostics, operators, pressure, shifting
+from jaxsph import boundaries, diagnostics, multigrid, operators, pressure, shifting
 from jaxsph.neighbors import find_neighbors, wrap_periodic
 from jaxsph.state import Config, Kind, Params, State, Status
 
@@ -180,7 +180,7 @@ def pressure_rows(config: Config, state: State, nbrs) -> dict:
     preconditioner, the cell grid: the ``fixed`` and ``grid`` of ``pressure.solve_pressure``."""
     fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
     grid = (
-        pressure.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
+        multigrid.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
         if config.preconditioner == "multigrid"
         else None
     )

@@ -19,6 +19,7 @@ term as the fine one (``pressure.poisson_operator``), which keeps it definite.
 from __future__ import annotations
 
 import functools
+from typing import NamedTuple
 
 import jax.numpy as jnp
 import jax.scipy.linalg as jsla
@@ -30,6 +31,15 @@ from jaxsph.operators import materialize
 OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for these operators
 COARSEST_CELLS = 256  # coarsening stops at or below this many cells (dense Cholesky there)
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
+
+
+class Grid(NamedTuple):
+    """The cell-list grid (``Config.cells_per_axis``, ``Config.periodic``) and each particle's
+    flat cell (``Neighbors.cell``)."""
+
+    shape: tuple[int, int]
+    periodic: tuple[bool, bool]
+    cell: Int[Array, " n"]
 
 
 class Level:
@@ -137,10 +147,11 @@ def galerkin_stencils(
     unknown: Bool[Array, " n"],
 ) -> list[Float[Array, "c 9"]]:
     """Stencils ``P^T A P`` of every level: level 1 sums each cell's rows of A, whose
-    couplings land on the slot of the neighbour's cell; coarser levels by ``coarsen``."""
+    couplings land on the slot of the neighbour's cell; coarser levels by ``coarsen``.
+    ``cell`` is the flat cell of each unknown, the number of cells for other rows (which take
+    part in no aggregate)."""
     grid = levels[0]
     n_cells = grid.size
-    cell = jnp.where(unknown, cell, n_cells)  # non-unknown rows take part in no aggregate
     slot = flat_cell_offsets(grid.shape, grid.periodic, cell[:, None], cell[index])
     dest = jnp.where(unknown[:, None], cell[:, None] * 9 + slot, n_cells * 9)
     flat = jnp.zeros(n_cells * 9 + 1, dtype=diagonal.dtype)
@@ -153,31 +164,28 @@ def galerkin_stencils(
 
 
 def v_cycle_preconditioner(
-    shape: tuple[int, int],
-    periodic: tuple[bool, bool],
+    grid: Grid,
     matvec,
     diagonal: Float[Array, " n"],
     to_unknown: Float[Array, "n k"],
     index: Int[Array, "n k"],
-    cell: Int[Array, " n"],
     unknown: Bool[Array, " n"],
     gauge: bool,
 ):
     """The V-cycle ``r -> M^-1 r`` for the PPE operator of ``pressure.poisson_operator``.
 
     Args:
-        shape, periodic: the cell-list grid (``Config.cells_per_axis``, ``Config.periodic``).
+        grid: the cell-list grid and each particle's cell.
         matvec, diagonal: the fine operator and its diagonal (identity rows off ``unknown``).
         to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
         index: [N, K] neighbour indices.
-        cell: [N] flat cell of each particle (``Neighbors.cell``).
         unknown: [N] rows solved for.
         gauge: the fine operator carries the rank-one gauge term (no Dirichlet row).
     """
-    levels = hierarchy(shape, periodic)
+    levels = hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
+    cell = jnp.where(unknown, grid.cell, n_cells)
     stencils = galerkin_stencils(levels, diagonal, to_unknown, index, cell, unknown)
-    cell = jnp.where(unknown, cell, n_cells)
 
     def safe_diagonal(stencil):
         d = stencil[:, CENTRE]

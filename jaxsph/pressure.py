@@ -30,23 +30,13 @@ cylinder's channel). Reverse mode differentiates through the solve by the adjoin
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import jax
 import jax.numpy as jnp
 import jax.scipy.sparse.linalg as jsl
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, Bool, Float
 
 from jaxsph import multigrid
 from jaxsph.operators import Pairs
-
-
-class Grid(NamedTuple):
-    """The cell-list grid and each particle's cell, for the multigrid preconditioner."""
-
-    shape: tuple[int, int]
-    periodic: tuple[bool, bool]
-    cell: Int[Array, " n"]
 
 
 def poisson_operator(
@@ -101,7 +91,7 @@ def solve_pressure(
     tol: float,
     maxiter: int,
     fixed: Bool[Array, " n"] | None = None,
-    grid: Grid | None = None,
+    grid: multigrid.Grid | None = None,
 ) -> tuple[Float[Array, " n"], Float[Array, ""]]:
     """Solve <lap p>_i = source_i for the unknown rows.
 
@@ -135,15 +125,7 @@ def solve_pressure(
         precondition = lambda r: r / diagonal  # noqa: E731
     else:
         precondition = multigrid.v_cycle_preconditioner(
-            grid.shape,
-            grid.periodic,
-            matvec,
-            diagonal,
-            to_unknown,
-            pairs.index,
-            grid.cell,
-            unknown,
-            gauge=fixed is None,
+            grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
         )
     x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
     residual = relative_residual(matvec, x, b)

@@ -4,29 +4,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from ppe_problem import jittered_ppe
 
 from jaxsph import multigrid, operators, pressure, scenes
-from jaxsph.integrate import particle_volume
-from jaxsph.neighbors import find_neighbors
 from jaxsph.state import Kind
 
 
 def jittered_problem(name: str, values: dict):
-    """PPE pieces of a scene with its fluid jittered by 0.15 dx."""
-    scene = scenes.build(name, values)
-    state, config = scene.state, scene.config
-    rng = np.random.default_rng(3)
-    jitter = rng.uniform(-0.15, 0.15, state.position.shape) * config.dx
-    x = jnp.where(state.is_fluid[:, None], state.position + jitter, state.position)
-    state = state.__class__(**{**state.__dict__, "position": x})
-    nbrs = find_neighbors(config, state.position, state.active)
-    pairs = operators.pair_geometry(config, state.position, nbrs)
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = particle_volume(config, state, rho, scene.params)
-    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    """PPE pieces of a scene with its fluid jittered by 0.15 dx, plus its Dirichlet rows and
+    cell grid."""
+    p = jittered_ppe(name, values, seed=3)
+    config, state = p.scene.config, p.state
     fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
-    grid = pressure.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
-    return state, config, pairs, volume, coeff, fixed, grid
+    grid = multigrid.Grid(config.cells_per_axis, config.periodic, p.nbrs.cell)
+    return state, config, p.pairs, p.volume, p.coeff, fixed, grid
 
 
 PROBLEMS = {
@@ -53,11 +44,9 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
         pairs, coeff, volume, unknown, fixed
     )
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
-    stencils = multigrid.galerkin_stencils(
-        levels, diagonal, to_unknown, pairs.index, grid.cell, unknown
-    )
     n_cells = levels[0].size
     cell = jnp.where(unknown, grid.cell, n_cells)
+    stencils = multigrid.galerkin_stencils(levels, diagonal, to_unknown, pairs.index, cell, unknown)
     key = jax.random.PRNGKey(0)
 
     def fine_galerkin(x_c):  # P^T A P x_c on the particles (A without the gauge's rank one)
@@ -91,15 +80,7 @@ def preconditioner(problem):
     )
     return jax.jit(
         multigrid.v_cycle_preconditioner(
-            grid.shape,
-            grid.periodic,
-            matvec,
-            diagonal,
-            to_unknown,
-            pairs.index,
-            grid.cell,
-            unknown,
-            gauge=fixed is None,
+            grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
         )
     )
 

@@ -2,30 +2,19 @@
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import pytest
+from ppe_problem import jittered_ppe
 
-from jaxsph import operators, pressure, scenes
+from jaxsph import operators, pressure
 from jaxsph.boundaries import extrapolate_wall_pressure
-from jaxsph.integrate import kernel_gradient_for, particle_volume
-from jaxsph.neighbors import find_neighbors
+from jaxsph.integrate import kernel_gradient_for
 
 
 @pytest.fixture(scope="module")
 def cavity_geometry():
     """A small cavity (fluid + walls) with spare inactive slots, particles jittered."""
-    scene = scenes.build("lid-driven-cavity", {"nx": 16, "capacity": 700})
-    state, config = scene.state, scene.config
-    rng = np.random.default_rng(1)
-    jitter = rng.uniform(-0.15, 0.15, state.position.shape) * config.dx
-    x = jnp.where(state.is_fluid[:, None], state.position + jitter, state.position)
-    state = state.__class__(**{**state.__dict__, "position": x})
-    nbrs = find_neighbors(config, state.position, state.active)
-    pairs = operators.pair_geometry(config, state.position, nbrs)
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = particle_volume(config, state, rho, scene.params)
-    coeff = operators.laplacian_coefficients(config, pairs, volume)
-    return scene, state, pairs, volume, coeff
+    p = jittered_ppe("lid-driven-cavity", {"nx": 16, "capacity": 700}, seed=1)
+    return p.scene, p.state, p.pairs, p.volume, p.coeff
 
 
 def test_operator_is_symmetric_positive_definite(cavity_geometry):
