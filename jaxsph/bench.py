@@ -14,7 +14,9 @@ state is mid-run (warm-started CG, shifted lattice). Then:
   ``rest_ms`` is the step minus their sum (dispatch and waits; negative where the two threads'
   thunks overlap);
 * ``ppe_cold_ms``: the step's PPE alone from a zero start (divergence of u as the source);
-* ``cg_residual``: the largest true relative residual of the timed steps.
+* ``cg_residual``: the largest true relative residual of the timed steps;
+* ``kernel_times``: single kernel sums, each jitted on its own on the same state, against the
+  hand-written C figures of issue #5 (``C_REFERENCE_MS``).
 
 Also XLA's memory estimate of the compiled rollout and its compile time. Benchmarks are never
 timed tests; the CLI is ``jaxsph bench``.
@@ -22,6 +24,7 @@ timed tests; the CLI is ``jaxsph bench``.
 
 from __future__ import annotations
 
+import dataclasses
 import gzip
 import json
 import math
@@ -50,6 +53,15 @@ SCENES = ("taylor-green", "cylinder")
 # the jax.named_scope of the step's phases (neighbors.find_neighbors, integrate.shift_particles,
 # pressure.solve_pressure, the boundary and diagnostic functions); the rest is "operators"
 PHASES = ("neighbours", "shifting", "ppe", "boundaries", "diagnostics")
+# hand-written serial C cell-list code, float64, N = 40,000, about 21 neighbours, 1 core of
+# this kind of 2-core machine (issue #5; the neighbour list measured 2.6-3.6 ms: the midpoint)
+C_REFERENCE_MS = {
+    "neighbor_list_ms": 3.1,
+    "density_sum_ms": 1.6,
+    "laplacian_ms": 2.1,
+    "laplacian_matvec_ms": 0.35,
+}
+C_REFERENCE_N = 40_000
 
 
 def median_time(fn, *args, repeats: int) -> float:
@@ -111,6 +123,51 @@ def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
         if event.get("ph") == "X" and phase and opcode not in ("while", "conditional", "call"):
             totals[phase] += event["dur"] * 1e-6 / (repeats * WARM_STEPS)
     return totals
+
+
+def kernel_times(config, state, *, repeats: int) -> dict[str, float]:
+    """Milliseconds of single kernel sums on ``state``, each jitted on its own inputs:
+
+    * ``neighbor_list_ms``: ``find_neighbors`` (cell list, candidates, compaction);
+    * ``density_sum_ms``: pair distances and kernel values, then rho_i = sum_j m_j W_ij;
+    * ``laplacian_ms``: pair geometry, then the plain Morris Laplacian sum_j c_ij (f_i - f_j)
+      of the pressure (no renormalisation, as in the C code);
+    * ``laplacian_matvec_ms``: one PPE matvec with its precomputed pair coefficients.
+    """
+    plain = dataclasses.replace(config, laplacian_renormalised=False)
+
+    def density(x, nbrs, mass, active):
+        return operators.summation_density(
+            config, operators.pair_geometry(config, x, nbrs), mass, active
+        )
+
+    def laplacian(x, nbrs, volume, f):
+        pairs = operators.pair_geometry(plain, x, nbrs)
+        coeff = operators.laplacian_coefficients(plain, pairs, volume)
+        return operators.row_sum(coeff * (f[:, None] - pairs.gather(f)))
+
+    x, active = state.position, state.active
+    nbrs = find_neighbors(config, x, active)
+    pairs = operators.pair_geometry(config, x, nbrs)
+    volume = state.mass / state.density
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    _, diagonal, _, coupling = pressure.poisson_operator(pairs, coeff, volume, state.is_fluid, None)
+    cases = {
+        "neighbor_list_ms": (lambda x, a: find_neighbors(config, x, a), x, active),
+        "density_sum_ms": (density, x, nbrs, state.mass, active),
+        "laplacian_ms": (laplacian, x, nbrs, volume, state.pressure),
+        "laplacian_matvec_ms": (
+            pressure.laplacian_matvec,
+            diagonal,
+            coupling,
+            nbrs.index,
+            state.pressure,
+        ),
+    }
+    return {
+        key: 1e3 * median_time(jax.jit(fn), *args, repeats=repeats)
+        for key, (fn, *args) in cases.items()
+    }
 
 
 def build(scene: str, n: int, precision: str, overrides: dict | None = None):
@@ -176,6 +233,7 @@ def bench_case(
     system = (pairs, coeff, volume, source, state, neighbors)
     t_cold = median_time(jax.jit(solve), jnp.zeros_like(state.pressure), *system, repeats=repeats)
     particles = int(jnp.sum(state.kind != Kind.INACTIVE))
+    kernels = kernel_times(config, state, repeats=max(repeats, 20))
     return {
         "scene": scene,
         "particles": particles,
@@ -197,6 +255,7 @@ def bench_case(
         "rest_ms": 1e3 * (step_s - sum(phases.values())),
         "memory_mib": (memory.temp_size_in_bytes + memory.argument_size_in_bytes) / 2**20,
         "compile_s": compile_s,
+        **kernels,
         "device": str(jax.devices()[0]),
     }
 
@@ -220,11 +279,38 @@ COLUMNS = (
 )
 
 
-def markdown_table(rows: list[dict]) -> str:
-    head = "| " + " | ".join(title for _, title, _ in COLUMNS) + " |"
-    rule = "|" + "---|" * len(COLUMNS)
+KERNEL_COLUMNS = (
+    ("particles", "N", "{:d}"),
+    ("precision", "precision", "{}"),
+    *(
+        (key, key.removesuffix("_ms").replace("_", " ") + " ms (x C)", None)
+        for key in C_REFERENCE_MS
+    ),
+)
+
+
+def markdown_table(rows: list[dict], columns=COLUMNS) -> str:
+    head = "| " + " | ".join(title for _, title, _ in columns) + " |"
+    rule = "|" + "---|" * len(columns)
     lines = [head, rule]
     for r in rows:
-        cells = ["-" if r[key] is None else fmt.format(r[key]) for key, _, fmt in COLUMNS]
+        cells = [cell(r, key, fmt) for key, _, fmt in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def cell(row: dict, key: str, fmt: str | None) -> str:
+    """A table cell; kernel times (``fmt`` None) with their ratio to the C figure scaled
+    linearly from its N = 40,000 to the row's N."""
+    value = row[key]
+    if value is None:
+        return "-"
+    if fmt is not None:
+        return fmt.format(value)
+    c_ms = C_REFERENCE_MS[key] * row["particles"] / C_REFERENCE_N
+    return f"{value:.2f} ({value / c_ms:.1f}x)"
+
+
+def markdown_report(rows: list[dict]) -> str:
+    """bench.md: the step table, then the kernel-sum table."""
+    return markdown_table(rows) + "\n\n" + markdown_table(rows, KERNEL_COLUMNS) + "\n"

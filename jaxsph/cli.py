@@ -209,8 +209,8 @@ def cmd_bench(args) -> int:
             )
             print(bench.markdown_table(rows[-1:]).splitlines()[-1], flush=True)
             io.write_json_atomic(out / "bench.json", rows)
-            (out / "bench.md").write_text(bench.markdown_table(rows) + "\n")
-    print(bench.markdown_table(rows))
+            (out / "bench.md").write_text(bench.markdown_report(rows))
+    print(bench.markdown_report(rows))
     return 0
 
 

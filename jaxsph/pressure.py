@@ -70,13 +70,25 @@ def poisson_operator(
     diagonal = jnp.where(unknown, diagonal, 1.0)
 
     def matvec(x):
-        # x is CG's loop carry, already in memory: a plain gather (no ``materialize``)
-        ax = diagonal * x - jnp.sum(to_unknown * x[pairs.index], axis=1)
+        ax = laplacian_matvec(diagonal, to_unknown, pairs.index, x)
         if gauge:
             ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown - eps / n_unknown * x
         return jnp.where(unknown, ax, x)
 
     return matvec, diagonal, a_ij, to_unknown
+
+
+def laplacian_matvec(
+    diagonal: Float[Array, " n"],
+    coupling: Float[Array, "n k"],
+    index: Array,
+    x: Float[Array, " n"],
+) -> Float[Array, " n"]:
+    """(A x)_i = d_i x_i - sum_j a_ij x_j with precomputed pair coefficients a_ij.
+
+    ``x`` is CG's loop carry, already in memory: a plain gather (no ``materialize``).
+    """
+    return diagonal * x - jnp.sum(coupling * x[index], axis=1)
 
 
 @jax.named_scope("ppe")

@@ -22,8 +22,16 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     assert row["diagnostics_ms"] > 0 and row["boundaries_ms"] == 0
     assert row["cg_residual"] <= 10 * row["cg_tol"]
     assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
-    table = (out / "bench.md").read_text().splitlines()
-    assert table[0].startswith("| N | precision | step ms") and len(table) == 3
+    # the single kernel sums, each with its ratio to the C figure of issue #5
+    from jaxsph.bench import C_REFERENCE_MS
+
+    for key in C_REFERENCE_MS:
+        assert row[key] > 0, key
+    table = (out / "bench.md").read_text().split("\n\n")
+    steps, kernels = (part.splitlines() for part in table)
+    assert steps[0].startswith("| N | precision | step ms") and len(steps) == 3
+    assert kernels[0].startswith("| N | precision | neighbor list ms (x C)") and len(kernels) == 3
+    assert kernels[2].count("x)") == len(C_REFERENCE_MS)
 
 
 @pytest.mark.parametrize(
