@@ -58,7 +58,8 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="K=V")
     parser.add_argument("--window", type=float, default=10.0, help="window length [D/U]")
     args = parser.parse_args()
-    overrides = {"re": 100.0, "resolution": 6, "t_end": 80.0, **parse_assignments(args.set)}
+    overrides = {"re": 100.0, "resolution": 6, "width": 8.0, "t_end": 80.0}
+    overrides |= parse_assignments(args.set)
     scene = scenes.build("cylinder", overrides)
     n = max(1, round(args.window / float(scene.params.dt)))
     advance = jax.jit(lambda s, p: rollout(scene.config, s, p, n))

@@ -38,7 +38,7 @@ def main() -> None:
     parser.add_argument("--re", type=float, default=100.0)
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
-    base = {"re": args.re, "resolution": 10, "t_end": 80.0, "average_window": 30.0}
+    base = {"re": args.re, "resolution": 10, "width": 8.0, "t_end": 80.0, "average_window": 30.0}
     if args.quick:
         base.update(resolution=6, t_end=40.0, average_window=20.0)
     RESULTS.mkdir(exist_ok=True)

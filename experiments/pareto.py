@@ -2,7 +2,7 @@
 resolution, precision, CG tolerance, time-step factor, shifting and kernel; the Pareto front;
 the presets' points. Taylor-Green: velocity error at t = 1 (Re 100). Cylinder (``--scene
 cylinder``): |L/D - 2.24| / 2.24 at Re 40 (2.24: the middle of the 2.13-2.35 reference band of
-``wake_length.csv``), the default 4 D + 8 D x 8 D channel (blockage 0.125), t = 40, so the error
+``wake_length.csv``), the 4 D + 8 D x 8 D channel (blockage 0.125), t = 40, so the error
 includes the confinement's bias, which no numerical setting removes.
 
 For each nx, one factor at a time around the default numerics (float64, cg_tol 1e-8, cfl
@@ -37,7 +37,8 @@ VARIANTS = {
     "cubic": {"kernel": "cubic_spline"},
     "float32, cfl 0.5": {"precision": "float32", "cfl": 0.5},
 }
-CYLINDER = {"re": 40.0, "t_end": 40.0, "average_window": 10.0}
+# the 4 D + 8 D x 8 D channel (blockage 0.125) of the README table
+CYLINDER = {"re": 40.0, "width": 8.0, "t_end": 40.0, "average_window": 10.0}
 CYLINDER_VARIANTS = ("float32", "cg_tol 1e-4", "cg_tol 1e-6", "cfl 0.5", "cfl 0.125")
 WAKE_LENGTH_RE40 = 2.24  # middle of the 2.13-2.35 band (wake_length.csv)
 SCENE_SETUP = {

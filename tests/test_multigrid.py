@@ -26,7 +26,7 @@ PROBLEMS = {
     # periodic box whose odd cell grid (19 x 19 -> 10 x 10) wraps at the coarse level too
     "periodic": ("taylor-green", {"nx": 50}),
     # channel with walls, inflow (Neumann) and outflow (Dirichlet) rows; 29 x 19 cells
-    "channel": ("cylinder", {"resolution": 6}),
+    "channel": ("cylinder", {"resolution": 6, "width": 8.0}),
 }
 
 

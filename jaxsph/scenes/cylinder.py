@@ -71,7 +71,7 @@ def parameters() -> tuple[Parameter, ...]:
         *shared,
         Parameter("upstream", 4.0, "inflow to cylinder centre [D]", float, 1.5, 100.0),
         Parameter("downstream", 8.0, "cylinder centre to outflow [D]", float, 2.0, 500.0),
-        Parameter("width", 8.0, "channel width [D]", float, 2.0, 200.0),
+        Parameter("width", 10.0, "channel width [D]", float, 2.0, 200.0),
         Parameter(
             "center_offset", 0.0, "cylinder centre above the centreline [D]", float, -50.0, 50.0
         ),
