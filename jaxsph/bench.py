@@ -125,8 +125,11 @@ def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
     return totals
 
 
-def kernel_times(config, state, *, repeats: int) -> dict[str, float]:
-    """Milliseconds of single kernel sums on ``state``, each jitted on its own inputs:
+def kernel_times(
+    config, state, neighbors, pairs, volume, coeff, *, repeats: int
+) -> dict[str, float]:
+    """Milliseconds of single kernel sums on ``state`` (with its neighbours, pair geometry,
+    volumes and Laplacian coefficients), each jitted on its own inputs:
 
     * ``neighbor_list_ms``: ``find_neighbors`` (cell list, candidates, compaction);
     * ``density_sum_ms``: pair distances and kernel values, then rho_i = sum_j m_j W_ij;
@@ -147,20 +150,16 @@ def kernel_times(config, state, *, repeats: int) -> dict[str, float]:
         return operators.row_sum(coeff * (f[:, None] - pairs.gather(f)))
 
     x, active = state.position, state.active
-    nbrs = find_neighbors(config, x, active)
-    pairs = operators.pair_geometry(config, x, nbrs)
-    volume = state.mass / state.density
-    coeff = operators.laplacian_coefficients(config, pairs, volume)
     _, diagonal, _, coupling = pressure.poisson_operator(pairs, coeff, volume, state.is_fluid, None)
     cases = {
         "neighbor_list_ms": (lambda x, a: find_neighbors(config, x, a), x, active),
-        "density_sum_ms": (density, x, nbrs, state.mass, active),
-        "laplacian_ms": (laplacian, x, nbrs, volume, state.pressure),
+        "density_sum_ms": (density, x, neighbors, state.mass, active),
+        "laplacian_ms": (laplacian, x, neighbors, volume, state.pressure),
         "laplacian_matvec_ms": (
             pressure.laplacian_matvec,
             diagonal,
             coupling,
-            nbrs.index,
+            neighbors.index,
             state.pressure,
         ),
     }
@@ -233,7 +232,7 @@ def bench_case(
     system = (pairs, coeff, volume, source, state, neighbors)
     t_cold = median_time(jax.jit(solve), jnp.zeros_like(state.pressure), *system, repeats=repeats)
     particles = int(jnp.sum(state.kind != Kind.INACTIVE))
-    kernels = kernel_times(config, state, repeats=max(repeats, 20))
+    kernels = kernel_times(config, state, neighbors, pairs, volume, coeff, repeats=max(repeats, 20))
     return {
         "scene": scene,
         "particles": particles,
