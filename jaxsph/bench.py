@@ -39,7 +39,7 @@ import jax.numpy as jnp
 
 from jaxsph import operators, pressure, scenes
 from jaxsph.integrate import (
-    kernel_gradient_for,
+    correction_for,
     particle_volume,
     pressure_rows,
     rollout,
@@ -208,12 +208,10 @@ def bench_case(
     pairs = operators.pair_geometry(config, state.position, neighbors)
     rho = operators.summation_density(config, pairs, state.mass, state.active)
     volume, _ = particle_volume(config, state, rho, params)
-    _, grad_kernel = kernel_gradient_for(config, pairs, volume)
+    correction = correction_for(config, pairs, volume)
     coeff = operators.laplacian_coefficients(config, pairs, volume)
     source = (
-        params.density
-        / params.dt
-        * operators.divergence(pairs, state.velocity, volume, grad_kernel)
+        params.density / params.dt * operators.divergence(pairs, state.velocity, volume, correction)
     )
 
     def solve(x0, pairs, coeff, volume, source, state, neighbors):

@@ -85,12 +85,9 @@ def particle_volume(config: Config, state: State, density, params: Params):
     return state.mass / rho, rho
 
 
-def kernel_gradient_for(config: Config, pairs, volume):
-    """(correction matrix or None, kernel gradient used by divergence and gradients)."""
-    if uses_correction(config):
-        correction = operators.correction_matrix(pairs, volume)
-        return correction, operators.corrected_kernel_gradient(pairs, correction)
-    return None, pairs.grad_w
+def correction_for(config: Config, pairs, volume):
+    """The Oger correction matrices L_i where the gradient model uses them, else None."""
+    return operators.correction_matrix(pairs, volume) if uses_correction(config) else None
 
 
 def wall_pairs(config: Config, state: State, pairs):
@@ -212,7 +209,7 @@ def make_step(config: Config):
 
         rho = operators.summation_density(config, pairs, state.mass, active)
         volume, rho_model = particle_volume(config, state, rho, params)
-        correction, grad_kernel = kernel_gradient_for(config, pairs, volume)
+        correction = correction_for(config, pairs, volume)
         lap_coeff = operators.laplacian_coefficients(config, pairs, volume)
         walls = wall_pairs(config, state, pairs) if config.has_walls else None
 
@@ -224,10 +221,13 @@ def make_step(config: Config):
         u_star = jnp.where(fluid[:, None], state.velocity + dt * accel, state.velocity)
 
         # 2. pressure Poisson equation (seed Eq. 1)
-        div = operators.divergence(pairs, u_star, volume, grad_kernel)
         # u^{n+1} must be divergence-free at x^{n+1}, half a drift beyond x^{n+1/2}: moving
-        # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u)
-        jac = operators.difference_gradient(pairs, state.velocity, volume, grad_kernel)
+        # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u). Both
+        # Jacobians (of u^n and u*) in one pass over the pairs.
+        both = jnp.concatenate([state.velocity, u_star], axis=1)
+        jac_both = operators.difference_gradient(pairs, both, volume, correction)
+        jac = jac_both[:, :2]
+        div = jnp.trace(jac_both[:, 2:], axis1=1, axis2=2)
         strain = jnp.einsum("nab,nba->n", jac, jac)
         source = (
             params.density / dt * div
@@ -252,10 +252,9 @@ def make_step(config: Config):
             p = boundaries.extrapolate_wall_pressure(pairs, p, rho_model, fluid, neumann, force)
 
         # 3. corrector; 4. drift x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}
-        p_terms = operators.pressure_pair_terms(
+        a_p = operators.pressure_acceleration(
             config, pairs, p, rho_model, state.mass, correction, params.gradient_blend
         )
-        a_p = jnp.sum(p_terms, axis=1)
         u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
         x_new = state.position + 0.5 * dt * u_new
         x_new = wrap_periodic(config, jnp.where(moving[:, None], x_new, state.position))
@@ -597,6 +596,5 @@ def vorticity(config: Config, state: State, params: Params) -> Float[Array, " n"
     rho = operators.summation_density(config, pairs, state.mass, state.active)
     volume, _ = particle_volume(config, state, rho, params)
     correction = operators.correction_matrix(pairs, volume)
-    gradient = operators.corrected_kernel_gradient(pairs, correction)
-    jac = operators.difference_gradient(pairs, state.velocity, volume, gradient)  # d u_c / d x_a
+    jac = operators.difference_gradient(pairs, state.velocity, volume, correction)  # d u_c/d x_a
     return jnp.where(state.active, jac[:, 1, 0] - jac[:, 0, 1], 0.0)

@@ -109,27 +109,38 @@ def correction_matrix(pairs: Pairs, volume: Float[Array, " n"]) -> Float[Array, 
     return jnp.where(ok[:, None, None], inverse, eye)
 
 
-def corrected_kernel_gradient(pairs: Pairs, correction: Float[Array, "n 2 2"]):
-    """gradtilde W_ij = L_i grad W_ij (seed Eq. 4)."""
-    return jnp.einsum("nab,nkb->nka", correction, pairs.grad_w)
-
-
 def difference_gradient(
     pairs: Pairs,
     field: Float[Array, " n"] | Float[Array, "n c"],
     volume: Float[Array, " n"],
-    kernel_gradient: Float[Array, "n k 2"],
+    correction: Float[Array, "n 2 2"] | None = None,
 ) -> Array:
-    """<grad f>_i = sum_j V_j (f_j - f_i) G_ij (seed Eq. 3 without the 1/rho_i).
+    """<grad f>_i = sum_j V_j (f_j - f_i) G_ij (seed Eq. 3 without the 1/rho_i), with
+    G_ij = grad W_ij, or the corrected L_i grad W_ij (Eq. 4) when ``correction`` is given.
 
-    For a vector field [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a.
+    L_i does not depend on j, so it multiplies the plain sum once per particle instead of
+    every pair: sum_j V_j df L_i grad W_ij = L_i sum_j V_j df grad W_ij. For a vector field
+    [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a (corrected: J L_i^T).
     """
     v_j = pairs.gather(volume)
     df = pairs.gather(field) - field[:, None, ...]
     weight = (v_j * pairs.mask)[..., None]
     if field.ndim == 1:
-        return jnp.sum((weight * df[..., None]) * kernel_gradient, axis=1)
-    return jnp.sum((weight[..., None] * df[..., :, None]) * kernel_gradient[..., None, :], axis=1)
+        plain = jnp.sum((weight * df[..., None]) * pairs.grad_w, axis=1)
+        return plain if correction is None else apply_correction(correction, plain)
+    plain = jnp.sum((weight[..., None] * df[..., :, None]) * pairs.grad_w[..., None, :], axis=1)
+    return plain if correction is None else apply_correction(correction[:, None], plain)
+
+
+def apply_correction(correction: Float[Array, "... 2 2"], vector: Float[Array, "... 2"]):
+    """L v per particle, written out (a batched 2 x 2 dot_general is a slow XLA loop)."""
+    return jnp.stack(
+        [
+            correction[..., 0, 0] * vector[..., 0] + correction[..., 0, 1] * vector[..., 1],
+            correction[..., 1, 0] * vector[..., 0] + correction[..., 1, 1] * vector[..., 1],
+        ],
+        axis=-1,
+    )
 
 
 def sum_pressure_pair_terms(
@@ -141,39 +152,6 @@ def sum_pressure_pair_terms(
     return -(coeff * pairs.mask)[..., None] * pairs.grad_w
 
 
-def pressure_pair_terms(
-    config: Config,
-    pairs: Pairs,
-    pressure: Float[Array, " n"],
-    density: Float[Array, " n"],
-    mass: Float[Array, " n"],
-    correction: Float[Array, "n 2 2"] | None,
-    blend: Float[Array, ""],
-) -> Float[Array, "n k 2"]:
-    """Contribution of neighbour j to -grad p / rho at i, for the configured model.
-
-    sum (seed Eq. 2):        -m_j (p_j / rho_j^2 + p_i / rho_i^2) grad W_ij
-    difference (Eq. 3):      -V_j (p_j - p_i) grad W_ij / rho_i
-    corrected (Eqs. 3 + 4):  -V_j (p_j - p_i) L_i grad W_ij / rho_i
-    blend:                   (1 - b) sum + b corrected
-    Summing over j gives the acceleration; summing over a body's particles gives its force.
-    """
-    model = config.gradient_model
-    terms = 0.0
-    if model in ("sum", "blend"):
-        summed = sum_pressure_pair_terms(pairs, pressure, density, mass)
-        if model == "sum":
-            return summed
-        terms = (1.0 - blend) * summed
-    kernel_gradient = (
-        pairs.grad_w if model == "difference" else corrected_kernel_gradient(pairs, correction)
-    )
-    dp = (pairs.gather(pressure) - pressure[:, None]) * pairs.mask
-    v_j = pairs.gather(mass / density)
-    diff = -(v_j * dp / density[:, None])[..., None] * kernel_gradient
-    return terms + blend * diff if model == "blend" else diff
-
-
 def pressure_acceleration(
     config: Config,
     pairs: Pairs,
@@ -183,21 +161,34 @@ def pressure_acceleration(
     correction: Float[Array, "n 2 2"] | None,
     blend: Float[Array, ""],
 ) -> Float[Array, "n 2"]:
-    """-grad p / rho with the configured gradient model (seed Eqs. 2-4)."""
-    terms = pressure_pair_terms(config, pairs, pressure, density, mass, correction, blend)
-    return jnp.sum(terms, axis=1)
+    """-grad p / rho for the configured model, summed over the neighbours j of i:
+
+    sum (seed Eq. 2):        -m_j (p_j / rho_j^2 + p_i / rho_i^2) grad W_ij
+    difference (Eq. 3):      -V_j (p_j - p_i) grad W_ij / rho_i
+    corrected (Eqs. 3 + 4):  -V_j (p_j - p_i) L_i grad W_ij / rho_i
+    blend:                   (1 - b) sum + b corrected
+    """
+    model = config.gradient_model
+    if model == "sum":
+        return jnp.sum(sum_pressure_pair_terms(pairs, pressure, density, mass), axis=1)
+    grad_p = difference_gradient(
+        pairs, pressure, mass / density, None if model == "difference" else correction
+    )
+    diff = -grad_p / density[:, None]
+    if model == "blend":
+        summed = jnp.sum(sum_pressure_pair_terms(pairs, pressure, density, mass), axis=1)
+        return (1.0 - blend) * summed + blend * diff
+    return diff
 
 
 def divergence(
     pairs: Pairs,
     velocity: Float[Array, "n 2"],
     volume: Float[Array, " n"],
-    kernel_gradient: Float[Array, "n k 2"],
+    correction: Float[Array, "n 2 2"] | None = None,
 ) -> Float[Array, " n"]:
-    """<div u>_i = sum_j V_j (u_j - u_i) . G_ij."""
-    du = pairs.gather(velocity) - velocity[:, None, :]
-    weight = pairs.gather(volume) * pairs.mask
-    return jnp.sum(weight * jnp.sum(du * kernel_gradient, axis=-1), axis=1)
+    """<div u>_i = sum_j V_j (u_j - u_i) . G_ij, the trace of ``difference_gradient``."""
+    return jnp.trace(difference_gradient(pairs, velocity, volume, correction), axis1=1, axis2=2)
 
 
 def laplacian_coefficients(

@@ -134,7 +134,8 @@ def solve_pressure(
         b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
         x0 = jnp.where(unknown, x0, 0.0)
     if grid is None:
-        precondition = lambda r: r / diagonal  # noqa: E731
+        inverse = 1.0 / diagonal  # once: a divide per iteration costs 2-3x a multiply
+        precondition = lambda r: r * inverse  # noqa: E731
     else:
         precondition = multigrid.v_cycle_preconditioner(
             grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None

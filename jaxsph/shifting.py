@@ -16,7 +16,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from jaxsph.operators import Pairs, corrected_kernel_gradient, difference_gradient
+from jaxsph.operators import Pairs, difference_gradient
 
 MAX_SHIFT_OVER_DX = 0.2
 
@@ -67,9 +67,9 @@ def taylor_correct(
     pressure: Float[Array, " n"],
 ) -> tuple[Float[Array, "n 2"], Float[Array, " n"]]:
     """First-order Taylor transfer of velocity and pressure to the shifted positions."""
-    kernel_gradient = corrected_kernel_gradient(pairs, correction)
-    jac_u = difference_gradient(pairs, velocity, volume, kernel_gradient)  # [n, 2, 2]
-    grad_p = difference_gradient(pairs, pressure, volume, kernel_gradient)  # [n, 2]
+    fields = jnp.concatenate([velocity, pressure[:, None]], axis=1)  # one pass over the pairs
+    jac = difference_gradient(pairs, fields, volume, correction)  # [n, 3, 2]
+    jac_u, grad_p = jac[:, :2], jac[:, 2]
     velocity = velocity + jnp.einsum("nca,na->nc", jac_u, shift)
     pressure = pressure + jnp.sum(grad_p * shift, axis=-1)
     return velocity, pressure

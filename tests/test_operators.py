@@ -35,13 +35,12 @@ def jittered():
 def test_corrected_gradient_is_exact_for_linear_fields(jittered):
     config, x, pairs, mass, rho, volume = jittered
     g = jnp.array([0.7, -1.3])
-    # f_j - f_i for a linear field, via the pair vector (x_j - x_i = -r_ij)
-    df = -jnp.sum(pairs.r_ij * g[None, None, :], axis=-1) * pairs.mask
+    # a global linear field jumps across the periodic seam: judge particles away from it
+    interior = np.all(np.abs(np.asarray(x) - 0.5) < 0.5 - 2 * config.cutoff, axis=1)
     correction = operators.correction_matrix(pairs, volume)
-    kernel_gradient = operators.corrected_kernel_gradient(pairs, correction)
-    v_j = pairs.gather(volume) * pairs.mask
-    corrected = jnp.sum((v_j * df)[..., None] * kernel_gradient, axis=1)
-    plain = jnp.sum((v_j * df)[..., None] * pairs.grad_w, axis=1)
+    f = x @ g
+    corrected = operators.difference_gradient(pairs, f, volume, correction)[interior]
+    plain = operators.difference_gradient(pairs, f, volume)[interior]
     err_corrected = float(
         jnp.max(jnp.linalg.norm(corrected - g[None], axis=1)) / jnp.linalg.norm(g)
     )
@@ -129,12 +128,15 @@ def test_divergence_of_linear_velocity_with_correction(jittered):
     """div of u = A x (trace A) is exact with the corrected kernel gradient."""
     config, x, pairs, mass, rho, volume = jittered
     a = jnp.array([[0.3, -0.8], [1.1, 0.5]])
-    du = -jnp.einsum("ab,nkb->nka", a, pairs.r_ij)  # u_j - u_i
+    interior = np.all(np.abs(np.asarray(x) - 0.5) < 0.5 - 2 * config.cutoff, axis=1)
+    u = x @ a.T
     correction = operators.correction_matrix(pairs, volume)
-    kernel_gradient = operators.corrected_kernel_gradient(pairs, correction)
-    v_j = pairs.gather(volume) * pairs.mask
-    div = jnp.sum(v_j * jnp.sum(du * kernel_gradient, axis=-1), axis=1)
+    div = operators.divergence(pairs, u, volume, correction)[interior]
     np.testing.assert_allclose(div, float(jnp.trace(a)), rtol=1e-10)
+    jac = operators.difference_gradient(pairs, u, volume, correction)[interior]
+    np.testing.assert_allclose(jac, np.broadcast_to(a, jac.shape), atol=1e-10)
+    plain = operators.divergence(pairs, u, volume)[interior]
+    assert float(jnp.max(jnp.abs(plain - jnp.trace(a)))) > 1e-3  # uncorrected: not exact
 
 
 def test_correction_falls_back_to_identity_without_neighbours():

@@ -7,7 +7,7 @@ from ppe_problem import jittered_ppe
 
 from jaxsph import operators, pressure
 from jaxsph.boundaries import extrapolate_wall_pressure
-from jaxsph.integrate import kernel_gradient_for
+from jaxsph.integrate import correction_for
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +53,9 @@ def test_projection_reduces_divergence(cavity_geometry):
         ),
         state.velocity,
     )
-    correction, grad_kernel = kernel_gradient_for(config, pairs, volume)
+    correction = correction_for(config, pairs, volume)
     dt = params.dt
-    div_star = operators.divergence(pairs, u_star, volume, grad_kernel)
+    div_star = operators.divergence(pairs, u_star, volume, correction)
     tol = 1e-10
     p_fluid, residual = pressure.solve_pressure(
         pairs,
@@ -72,7 +72,7 @@ def test_projection_reduces_divergence(cavity_geometry):
     p = extrapolate_wall_pressure(pairs, p_fluid, rho, fluid, state.is_wall, None)
     a_p = operators.pressure_acceleration(config, pairs, p, rho, state.mass, correction, 1.0)
     u_new = jnp.where(fluid[:, None], u_star + dt * a_p, u_star)
-    div_new = operators.divergence(pairs, u_new, volume, grad_kernel)
+    div_new = operators.divergence(pairs, u_new, volume, correction)
     before = float(jnp.sqrt(jnp.mean(div_star[fluid] ** 2)))
     after = float(jnp.sqrt(jnp.mean(div_new[fluid] ** 2)))
     print(f"rms divergence: u* {before:.3e} -> u^n+1 {after:.3e} (factor {before / after:.1f})")
