@@ -39,7 +39,13 @@ class Pairs(eqx.Module):
     r_ij: Float[Array, "n k 2"]
     dist: Float[Array, "n k"]
     w: Float[Array, "n k"]
-    grad_w: Float[Array, "n k 2"]
+    dw_over_r: Float[Array, "n k"]
+
+    @property
+    def grad_w(self) -> Float[Array, "n k 2"]:
+        """grad W_ij = (dW/dr / r) r_ij, formed where it is consumed (not stored: each
+        consumer's loop recomputes it from r_ij instead of reading a third [N, K, 2] array)."""
+        return self.dw_over_r[..., None] * self.r_ij
 
     def gather(self, field: Array) -> Array:
         """Neighbour values field[j] (real data in padded slots: mask before summing)."""
@@ -70,11 +76,9 @@ def pair_geometry(config: Config, position: Float[Array, "n 2"], nbrs: Neighbors
     safe_dist = jnp.where(ok, dist, 1.0)
     kernel, h = config.kernel, config.h
     w = jnp.where(ok, kernel.w(safe_dist, h), 0.0)
-    dw = jnp.where(ok, kernel.dw_dr(safe_dist, h), 0.0)
-    grad_w = (dw / safe_dist)[..., None] * r_ij
-    grad_w = jnp.where(ok[..., None], grad_w, 0.0)
+    dw_over_r = jnp.where(ok, kernel.dw_dr(safe_dist, h) / safe_dist, 0.0)
     r_ij = jnp.where(ok[..., None], r_ij, 0.0)
-    return Pairs(index=nbrs.index, mask=ok, r_ij=r_ij, dist=dist, w=w, grad_w=grad_w)
+    return Pairs(index=nbrs.index, mask=ok, r_ij=r_ij, dist=dist, w=w, dw_over_r=dw_over_r)
 
 
 def row_sum(values: Array) -> Array:
@@ -200,7 +204,7 @@ def laplacian_coefficients(
     Non-positive on valid pairs (F_ij < 0 because dW/dr <= 0).
     """
     eta2 = ETA2_OVER_H2 * config.h**2
-    r_dot_grad = jnp.sum(pairs.r_ij * pairs.grad_w, axis=-1)
+    r_dot_grad = pairs.dw_over_r * pairs.dist**2  # r_ij . grad W_ij
     f_ij = 2.0 * r_dot_grad / (pairs.dist**2 + eta2)
     v_j = pairs.gather(volume) * pairs.mask
     if config.laplacian_renormalised:
