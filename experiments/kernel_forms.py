@@ -2,9 +2,10 @@
 
 1. The plain Morris Laplacian with geometry, sum_j V_j F_ij (f_i - f_j), on the bench's mid-run
    TGV state, written three ways: the operators' form (``pair_geometry`` then
-   ``laplacian_coefficients``: [N, K, 2] pair vectors, r . grad W reduced over their trailing
-   axis), one scalar expression (r . grad W = r dW/dr, no pair vectors) and component-major
-   [2, N, K] pair vectors; plus ``pair_geometry`` alone (every pair array materialised).
+   ``laplacian_coefficients``; r . grad W as r dW/dr from the stored dW/dr / r, so the pair
+   vectors drop out), one hand-written scalar expression of the same, and component-major
+   [2, N, K] pair vectors reduced to r . grad W (the vector form the operators used before);
+   plus ``pair_geometry`` alone (every pair array materialised).
 2. CG iterations of the step's PPE warm-started from p^n (what the step does) and from the
    linear extrapolation 2 p^n - p^(n-1), counted through a callback in the matvec.
 

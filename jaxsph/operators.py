@@ -44,7 +44,7 @@ class Pairs(eqx.Module):
     @property
     def grad_w(self) -> Float[Array, "n k 2"]:
         """grad W_ij = (dW/dr / r) r_ij, formed where it is consumed (not stored: each
-        consumer's loop recomputes it from r_ij instead of reading a third [N, K, 2] array)."""
+        consumer's loop recomputes it from r_ij instead of reading a stored [N, K, 2] array)."""
         return self.dw_over_r[..., None] * self.r_ij
 
     def gather(self, field: Array) -> Array:
@@ -65,7 +65,7 @@ def materialize(field: Array) -> Array:
 
 
 def pair_geometry(config: Config, position: Float[Array, "n 2"], nbrs: Neighbors) -> Pairs:
-    """Distances, kernel values and kernel gradients for each neighbour pair."""
+    """Pair vectors, distances, kernel values and dW/dr / r for each neighbour pair."""
     x_j = position[nbrs.index]
     r_ij = displacement(config, position[:, None, :], x_j)
     r2 = jnp.sum(r_ij * r_ij, axis=-1)
