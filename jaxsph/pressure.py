@@ -134,7 +134,7 @@ def solve_pressure(
         b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
         x0 = jnp.where(unknown, x0, 0.0)
     if grid is None:
-        inverse = 1.0 / diagonal  # once: a divide per iteration costs 2-3x a multiply
+        inverse = 1.0 / diagonal  # divide once per solve, multiply in every iteration
         precondition = lambda r: r * inverse  # noqa: E731
     else:
         precondition = multigrid.v_cycle_preconditioner(
