@@ -136,7 +136,14 @@ def find_neighbors(
     # out-of-range cells on bounded axes are masked.
     cell_cand = jnp.concatenate(candidates, axis=1)  # [cells, 9m]
     cell_ok = jnp.concatenate(valid, axis=1)
-    cell_pos = position[cell_cand]
+    # candidate positions per cell, computed into memory once (an identity scatter: XLA would
+    # otherwise fuse this gather into the per-particle test below and redo it per particle)
+    rows = jnp.arange(n_cells)
+    cell_pos = (
+        jnp.zeros((n_cells, 9 * m, 2), position.dtype)
+        .at[rows]
+        .set(position[cell_cand], unique_indices=True, indices_are_sorted=True)
+    )
     own = jnp.minimum(cell_id, n_cells - 1)  # inactive particles: masked below
     cand, cand_ok = cell_cand[own], cell_ok[own]
 
