@@ -25,7 +25,7 @@ import jax.scipy.sparse.linalg as jsl
 
 from jaxsph import bench, operators, pressure
 from jaxsph.integrate import make_step, rollout
-from jaxsph.neighbors import find_neighbors
+from jaxsph.neighbors import find_neighbors, materialize
 
 jax.config.update("jax_enable_x64", True)
 
@@ -46,7 +46,7 @@ def laplacian_forms(config):
         return parts
 
     def gathered(field, nbrs):
-        return operators.materialize(field)[nbrs.index]
+        return materialize(field)[nbrs.index]
 
     def operators_form(x, nbrs, volume, f):
         pairs = operators.pair_geometry(plain, x, nbrs)

@@ -26,7 +26,7 @@ import jax.scipy.linalg as jsla
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from jaxsph.operators import materialize
+from jaxsph.neighbors import materialize
 
 OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for these operators
 COARSEST_CELLS = 256  # coarsening stops at or below this many cells (dense Cholesky there)
@@ -224,7 +224,7 @@ def v_cycle_preconditioner(
         coarse_r = jnp.zeros(n_cells + 1, dtype=r.dtype).at[cell].add(r - matvec(x))
         e = materialize(jnp.concatenate([cycle(0, coarse_r[:-1]), jnp.zeros(1, dtype=r.dtype)]))
         # every gathered vector is materialised first: XLA's fusion would otherwise recompute
-        # it once per gathered element (``operators.materialize``)
+        # it once per gathered element (``neighbors.materialize``)
         x = materialize(x + jnp.where(unknown, e[cell], 0.0))
         x = jnp.where(unknown, smooth(matvec, diagonal, r, x), 0.0)
         return jnp.where(unknown, x, r)

@@ -77,6 +77,18 @@ def cell_coordinates(config: Config, x: Float[Array, "n 2"]) -> Int[Array, "n 2"
     return jnp.stack(cols, axis=-1)
 
 
+def materialize(field: Array) -> Array:
+    """``field`` itself, computed once into memory before it is gathered.
+
+    XLA's CPU fusion otherwise fuses the field's producer into the [N, K] gather that reads
+    it and recomputes it once per gathered element: a density sum gathered as V_j costs K
+    times the sum (11 of 130 ms per step at N = 40,000). ``optimization_barrier`` does not
+    stop that fusion; an identity scatter does (a scatter is never fused into a consumer).
+    """
+    rows = jnp.arange(field.shape[0])
+    return jnp.zeros_like(field).at[rows].set(field, unique_indices=True, indices_are_sorted=True)
+
+
 @jax.named_scope("neighbours")
 def find_neighbors(
     config: Config,
@@ -136,14 +148,8 @@ def find_neighbors(
     # out-of-range cells on bounded axes are masked.
     cell_cand = jnp.concatenate(candidates, axis=1)  # [cells, 9m]
     cell_ok = jnp.concatenate(valid, axis=1)
-    # candidate positions per cell, computed into memory once (an identity scatter: XLA would
-    # otherwise fuse this gather into the per-particle test below and redo it per particle)
-    rows = jnp.arange(n_cells)
-    cell_pos = (
-        jnp.zeros((n_cells, 9 * m, 2), position.dtype)
-        .at[rows]
-        .set(position[cell_cand], unique_indices=True, indices_are_sorted=True)
-    )
+    # candidate positions per cell, computed once: not refetched per particle in the test below
+    cell_pos = materialize(position[cell_cand])
     own = jnp.minimum(cell_id, n_cells - 1)  # inactive particles: masked below
     cand, cand_ok = cell_cand[own], cell_ok[own]
 

@@ -23,7 +23,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
-from jaxsph.neighbors import Neighbors, displacement
+from jaxsph.neighbors import Neighbors, displacement, materialize
 from jaxsph.state import Config
 
 ETA2_OVER_H2 = 1e-4  # eta^2 / h^2 regularisation of the Morris Laplacian
@@ -50,18 +50,6 @@ class Pairs(eqx.Module):
     def gather(self, field: Array) -> Array:
         """Neighbour values field[j] (real data in padded slots: mask before summing)."""
         return materialize(field)[self.index]
-
-
-def materialize(field: Array) -> Array:
-    """``field`` itself, computed once into memory before it is gathered.
-
-    XLA's CPU fusion otherwise fuses the field's producer into the [N, K] gather that reads
-    it and recomputes it once per gathered element: a density sum gathered as V_j costs K
-    times the sum (11 of 130 ms per step at N = 40,000). ``optimization_barrier`` does not
-    stop that fusion; an identity scatter does (a scatter is never fused into a consumer).
-    """
-    rows = jnp.arange(field.shape[0])
-    return jnp.zeros_like(field).at[rows].set(field, unique_indices=True, indices_are_sorted=True)
 
 
 def pair_geometry(config: Config, position: Float[Array, "n 2"], nbrs: Neighbors) -> Pairs:
