@@ -7,7 +7,9 @@ velocities, free-slip walls the tangential velocity of the fluid around them):
    step); free-slip wall particles take the fluid's tangential velocity; optional particle
    shifting (Xu et al. 2009) with a Taylor correction of u^n and p;
 1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
-   configured no-slip model);
+   configured no-slip model), plus the second-order term of the shift's Taylor transfer of
+   u^n, ``1/2 dr . <H u^n> . dr`` (``shifting.second_order_transfer``), when
+   ``Config.shifting_order`` is 2;
 2. pressure (seed Eq. 1) at x^{n+1/2}:
    ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``;
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
@@ -106,15 +108,15 @@ def wall_pairs(config: Config, state: State, pairs):
     return pairs.gather(state.is_wall), beta, owner
 
 
-def viscous_pair_terms(config: Config, state: State, pairs, lap_coeff, params, walls):
-    """nu c_ij (u_i - u_j) per pair; wall pairs through the no-slip model: u_i - u_j is
-    replaced by beta_ij (u_i - u_w) (Morris et al. 1997)."""
+def velocity_laplacian_terms(state: State, pairs, lap_coeff, walls):
+    """c_ij (u_i - u_j) per pair, the terms of <lap u>_i; wall pairs through the no-slip
+    model: u_i - u_j is replaced by beta_ij (u_i - u_w) (Morris et al. 1997)."""
     u = state.velocity
     du = u[:, None, :] - pairs.gather(u)
     if walls is not None:
         wall_j, beta, _ = walls
         du = jnp.where(wall_j[..., None], beta[..., None] * du, du)
-    return params.viscosity * lap_coeff[..., None] * du
+    return lap_coeff[..., None] * du
 
 
 def body_reference_pressure(state: State, pairs, pressure, body_j):
@@ -140,8 +142,9 @@ def body_force(state: State, terms, body_j):
 
 
 @jax.named_scope("shifting")
-def shift_particles(config: Config, state: State, pairs, params: Params) -> State:
-    """Xu et al. (2009) shifting of fluid particles with the Taylor correction of u and p."""
+def shift_particles(config: Config, state: State, pairs, params: Params):
+    """Xu et al. (2009) shifting of fluid particles with the first-order Taylor correction of
+    u and p. Returns (shifted state, shift dr per particle)."""
     fluid = state.is_fluid
     rho = operators.summation_density(config, pairs, state.mass, state.active)
     volume, _ = particle_volume(config, state, rho, params)
@@ -169,7 +172,7 @@ def shift_particles(config: Config, state: State, pairs, params: Params) -> Stat
             jnp.where(fluid[:, None], velocity, state.velocity),
             jnp.where(fluid, p, state.pressure),
         ),
-    )
+    ), shift
 
 
 def pressure_rows(config: Config, state: State, nbrs) -> dict:
@@ -204,7 +207,7 @@ def make_step(config: Config):
             state = eqx.tree_at(lambda s: s.velocity, state, free_slip_walls(config, state, pairs))
 
         if config.shifting:
-            state = shift_particles(config, state, pairs, params)
+            state, shift = shift_particles(config, state, pairs, params)
             pairs = operators.pair_geometry(config, state.position, nbrs)
 
         rho = operators.summation_density(config, pairs, state.mass, active)
@@ -214,11 +217,15 @@ def make_step(config: Config):
         walls = wall_pairs(config, state, pairs) if config.has_walls else None
 
         # 1. predictor
-        visc_terms = viscous_pair_terms(config, state, pairs, lap_coeff, params, walls)
+        lap_terms = velocity_laplacian_terms(state, pairs, lap_coeff, walls)
+        visc_terms = params.viscosity * lap_terms
         accel = jnp.sum(visc_terms, axis=1)
         if config.body_force:
             accel = accel + params.body_force[None, :]
-        u_star = jnp.where(fluid[:, None], state.velocity + dt * accel, state.velocity)
+        u_star = state.velocity + dt * accel
+        if config.shifting and config.shifting_order == 2:
+            u_star = u_star + shifting.second_order_transfer(pairs, lap_terms, shift)
+        u_star = jnp.where(fluid[:, None], u_star, state.velocity)
 
         # 2. pressure Poisson equation (seed Eq. 1)
         # u^{n+1} must be divergence-free at x^{n+1}, half a drift beyond x^{n+1/2}: moving

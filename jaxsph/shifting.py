@@ -8,7 +8,17 @@ with ``rbar_i`` the mean distance to the neighbours of i, ``C`` the shifting coe
 (0.01-0.1 in Xu et al. 2009) and ``U_max`` the largest fluid speed. The magnitude is capped at
 ``MAX_SHIFT_OVER_DX * dx`` as a guard against clumped particles. Velocity and pressure are
 carried to the shifted position to first order (Xu et al. 2009, Sec. 3.3),
-``phi_i' = phi_i + dr_i . <grad phi>_i``, with the corrected difference gradient.
+``phi_i' = phi_i + dr_i . <grad phi>_i``, with the corrected difference gradient; the
+velocity optionally to second order (``second_order_transfer``).
+
+Why the second order matters: the first-order transfer drops ``1/2 dr . H . dr`` (H the
+Hessian of u) every step. Over shifts of varying direction its mean is ``<|dr|^2>/4 lap u``, so
+the dropped term acts as a negative viscosity ``-<|dr|^2> / (4 dt)``; as dr is a fixed fraction
+of dx per step at fixed cfl (``C U_max dt``, up to the cap), it is a first-order time-step error.
+Measured (README, "Shifting to second order"): at cfl 0.25 the second order removes most of
+the time-step error of the cylinder's steady wake and halves the Taylor-Green vortex's energy
+error; at cfl 0.5 it over-damps the Taylor-Green vortex, where the first order's
+anti-diffusion happens to offset the explicit viscous step. Order 1 stays the default.
 """
 
 from __future__ import annotations
@@ -73,3 +83,25 @@ def taylor_correct(
     velocity = velocity + jnp.einsum("nca,na->nc", jac_u, shift)
     pressure = pressure + jnp.sum(grad_p * shift, axis=-1)
     return velocity, pressure
+
+
+def second_order_transfer(
+    pairs: Pairs,
+    laplacian_terms: Float[Array, "n k 2"],
+    shift: Float[Array, "n 2"],
+) -> Float[Array, "n 2"]:
+    """The second-order Taylor term of the velocity transfer, ``1/2 dr_i . H_i . dr_i``.
+
+    From the Morris Laplacian's pair terms t_ij = c_ij (u_i - u_j) (sum_j t_ij = <lap u>_i):
+    for a radial kernel, ``sum_j t_ij n_ij n_ij^T -> (lap u I + 2 H) / 4`` (n_ij = r_ij / r_ij;
+    fourth moment of an isotropic support, 2D), so
+
+        1/2 dr . H . dr = sum_j t_ij ((dr . n_ij)^2 - |dr|^2 / 4).
+
+    The pair terms carry the wall model of the viscous term, so the walls enter as they do
+    there. Exact for a quadratic u up to the support's departure from isotropy.
+    """
+    safe = jnp.where(pairs.mask, pairs.dist, 1.0)
+    along = jnp.sum(shift[:, None, :] * pairs.r_ij, axis=-1) / safe  # dr . n_ij
+    weight = along**2 - 0.25 * jnp.sum(shift**2, axis=-1)[:, None]
+    return jnp.sum(laplacian_terms * weight[..., None], axis=1)

@@ -104,6 +104,9 @@ class Config:
         shifting: apply Xu et al. (2009) particle shifting with a Taylor correction.
         shifting_taper: taper the shifting pair weights smoothly to zero at the support, so
             the shift is continuous in the positions (for gradients over long horizons).
+        shifting_order: order of the Taylor transfer of the velocity to the shifted
+            positions: 1 (Xu et al. 2009) or 2 (adds ``1/2 dr . H . dr``; removes the
+            negative viscosity of the first-order transfer, ``jaxsph.shifting``).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
@@ -133,6 +136,7 @@ class Config:
     wall_velocity_model: str = "proper"
     shifting: bool = False
     shifting_taper: bool = False
+    shifting_order: int = 1
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
@@ -176,6 +180,7 @@ class Config:
                 f"an index into solids (0..{len(self.solids) - 1})",
                 self.force_solid,
             )
+        _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(

@@ -189,3 +189,19 @@ def test_vorticity_of_the_taylor_green_field_converges_at_second_order():
     print(f"vorticity max error / max |omega|: nx 16 {errors[0]:.2e}, nx 32 {errors[1]:.2e}")
     assert errors[1] < 0.02
     assert errors[0] / errors[1] > 3.5  # second order: 4
+
+
+def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
+    """TGV Re 100, nx 32, shifting on, cfl 0.25, t = 2: the first-order Taylor transfer of
+    the shifted velocities drops |dr|^2/4 lap u every step, a negative viscosity, so the
+    vortex decays too slowly; the second-order transfer removes most of that error
+    (measured: max-speed error 1.6 % -> 0.54 %, kinetic energy 1.1 % -> 0.67 %)."""
+    errors = {}
+    for order in (1, 2):
+        overrides = {"nx": 32, "t_end": 2.0, "shifting": True, "shifting_order": order}
+        result = driver.simulate(scenes.build("taylor-green", overrides))
+        assert result.summary["status"] == "ok"
+        errors[order] = result.summary["metrics"]
+    print({order: {k: f"{v:.2e}" for k, v in m.items()} for order, m in errors.items()})
+    assert errors[2]["u_max_rel_error"] < 0.5 * errors[1]["u_max_rel_error"]
+    assert errors[2]["kinetic_energy_rel_error"] < 0.8 * errors[1]["kinetic_energy_rel_error"]

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import operators
+from jaxsph import operators, shifting
 from jaxsph.neighbors import find_neighbors
 from jaxsph.scenes._build import lattice_mass
 from jaxsph.scenes._spec import lattice
@@ -146,3 +146,44 @@ def test_correction_falls_back_to_identity_without_neighbours():
     pairs = operators.pair_geometry(config, x, find_neighbors(config, x, active))
     correction = operators.correction_matrix(pairs, jnp.full(3, 0.01))
     np.testing.assert_array_equal(correction, np.broadcast_to(np.eye(2), (3, 2, 2)))
+
+
+def test_second_order_shift_transfer_restores_the_dropped_curvature_term(jittered):
+    """Carrying u to positions shifted by dr (random directions, |dr| = 0.2 dx) to first
+    order drops 1/2 dr.H.dr, whose mean is |dr|^2/4 lap u (a negative viscosity over many
+    steps): the first-order error regresses onto |dr|^2/4 lap u with slope -1, the
+    second-order transfer's with slope ~0."""
+    config, x, pairs, mass, rho, volume = jittered
+    k = 2 * np.pi
+
+    def field(y):
+        return jnp.stack(
+            [
+                jnp.sin(k * y[:, 0]) * jnp.cos(k * y[:, 1]),
+                -jnp.cos(k * y[:, 0]) * jnp.sin(k * y[:, 1]),
+            ],
+            axis=1,
+        )
+
+    u = field(x)
+    angle = np.random.default_rng(1).uniform(0, 2 * np.pi, x.shape[0])
+    dr = jnp.asarray(0.2 * config.dx * np.stack([np.cos(angle), np.sin(angle)], axis=1))
+    correction = operators.correction_matrix(pairs, volume)
+    jac = operators.difference_gradient(pairs, u, volume, correction)
+    first = u + jnp.einsum("nca,na->nc", jac, dr)
+    terms = operators.laplacian_coefficients(config, pairs, volume)[..., None] * (
+        u[:, None, :] - pairs.gather(u)
+    )
+    second = first + shifting.second_order_transfer(pairs, terms, dr)
+    curvature = np.asarray(0.25 * jnp.sum(dr**2, axis=1)[:, None] * (-2 * k * k) * u).ravel()
+    exact = field(x + dr)
+    slopes = []
+    for transfer in (first, second):
+        error = np.asarray(transfer - exact).ravel()
+        slopes.append(error @ curvature / (curvature @ curvature))
+    print(
+        f"slope of the transfer error on |dr|^2/4 lap u: first {slopes[0]:+.3f}, "
+        f"second {slopes[1]:+.3f}"
+    )
+    assert -1.2 < slopes[0] < -0.8
+    assert abs(slopes[1]) < 0.15

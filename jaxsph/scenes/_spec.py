@@ -168,6 +168,14 @@ def numerics_parameters(
             "taper shifting weights to 0 at the support (continuous, for gradients)",
             bool,
         ),
+        Parameter(
+            "shifting_order",
+            1,
+            "Taylor order of the velocity transfer to shifted positions (1 = Xu et al. 2009)",
+            int,
+            1,
+            2,
+        ),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
         Parameter(
             "cg_tol",
@@ -377,6 +385,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         wall_velocity_model=values.get("no_slip", "proper"),
         shifting=values["shifting"],
         shifting_taper=values["shifting_taper"],
+        shifting_order=values["shifting_order"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         preconditioner=values["preconditioner"],
