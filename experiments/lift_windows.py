@@ -13,9 +13,9 @@ from __future__ import annotations
 import argparse
 import pathlib
 
-import h5py
 import numpy as np
 
+from jaxsph.io import read_history
 from jaxsph.scenes.cylinder import FORCE_SCALE, force_coefficients
 
 
@@ -25,8 +25,7 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=20.0, help="window length [D/U]")
     parser.add_argument("--force-filter", type=float, default=1.0, help="as the run's [D/U]")
     args = parser.parse_args()
-    with h5py.File(args.run / "history.h5") as f:
-        history = {k: f[k][...] for k in f if f[k].ndim == 1}
+    history = read_history(args.run / "history.h5")
     t = history["time"]
     cd_p, cd_v, cl = force_coefficients(
         history, dt=float(t[1] - t[0]), force_filter=args.force_filter, scale=FORCE_SCALE

@@ -101,7 +101,7 @@ def second_order_transfer(
     The pair terms carry the wall model of the viscous term, so the walls enter as they do
     there. Exact for a quadratic u up to the support's departure from isotropy.
     """
-    safe = jnp.where(pairs.mask, pairs.dist, 1.0)
-    along = jnp.sum(shift[:, None, :] * pairs.r_ij, axis=-1) / safe  # dr . n_ij
-    weight = along**2 - 0.25 * jnp.sum(shift**2, axis=-1)[:, None]
+    dist2 = jnp.where(pairs.mask, pairs.dist**2, 1.0)
+    along2 = jnp.sum(shift[:, None, :] * pairs.r_ij, axis=-1) ** 2 / dist2  # (dr . n_ij)^2
+    weight = along2 - 0.25 * jnp.sum(shift**2, axis=-1)[:, None]
     return jnp.sum(laplacian_terms * weight[..., None], axis=1)
