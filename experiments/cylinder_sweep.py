@@ -13,12 +13,18 @@ present). Members run one after another; the vmapped sweep is issue #4.
     python experiments/cylinder_sweep.py --re 100 --resolution 6 --set cfl=0.125 --name dx6_cfl
     python experiments/cylinder_sweep.py --replot experiments/results/cylinder_{sweep,dx6}.csv \
         --name cylinder_validation                  # one plot of several result files
+    python experiments/cylinder_sweep.py --from-runs runs/re60 runs/re100 --name long_channel
+                        # rows from finished `jaxsph run cylinder` folders (e.g. resumed runs)
+
+Each plotted variant is one resolution, no-slip model and channel (upstream + downstream x
+width, in D): St and L/D depend on the channel as much as on the numerics.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import pathlib
 import time
 
@@ -30,6 +36,22 @@ from jaxsph.cli import parse_assignments
 HERE = pathlib.Path(__file__).parent
 RESULTS = HERE / "results"
 REFERENCE = HERE.parent.parent / "shared" / "reference"
+
+
+CHANNEL = ("upstream", "downstream", "width")
+
+
+def summary_row(summary: dict, wall_time_s: float) -> dict:
+    """One CSV row from a cylinder run's summary.json: its parameters' identity (Re,
+    resolution, no-slip model, channel), every metric, and the run's bookkeeping."""
+    params = summary["params"]
+    row = {key: params[key] for key in ("re", "resolution", "no_slip", *CHANNEL)}
+    row.update(summary["metrics"])
+    row["status"] = summary["status"]
+    row["steps"] = summary["steps"]
+    row["particles"] = summary["particles"]
+    row["wall_time_s"] = round(wall_time_s, 1)
+    return row
 
 
 def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
@@ -44,13 +66,20 @@ def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
     }
     start = time.perf_counter()
     result = jaxsph.run("cylinder", throw=False, **params)
-    row = {"re": re, "resolution": resolution, "no_slip": no_slip, **extra}
-    row.update(result.summary["metrics"])
-    row["status"] = result.summary["status"]
-    row["steps"] = result.summary["steps"]
-    row["particles"] = result.summary["particles"]
-    row["wall_time_s"] = round(time.perf_counter() - start, 1)
+    row = summary_row(result.summary, time.perf_counter() - start)
+    row.update(extra)  # any further --set values, for the record
     return row
+
+
+def from_runs(folders: list[pathlib.Path]) -> list[dict]:
+    """Rows from the summary.json of finished ``jaxsph run cylinder`` output folders."""
+    rows = []
+    for folder in folders:
+        summary = json.loads((folder / "summary.json").read_text())
+        if summary["scene"] != "cylinder":
+            raise SystemExit(f"{folder}: scene {summary['scene']!r}, expected 'cylinder'")
+        rows.append(summary_row(summary, summary["wall_time_s"]))
+    return rows
 
 
 def _numeric(row: dict) -> dict:
@@ -59,7 +88,17 @@ def _numeric(row: dict) -> dict:
     for key in ("re", "wake_length_over_d", "strouhal"):
         out[key] = float(row[key]) if row[key] else None
     out["resolution"] = int(row["resolution"])
+    for key in CHANNEL:  # CSVs written before the channel was recorded lack it
+        out[key] = float(row[key]) if row.get(key) else None
     return out
+
+
+def write_csv(rows: list[dict], path: pathlib.Path) -> None:
+    keys = sorted({k for r in rows for k in r})
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
 
 
 def plot(rows: list[dict], out: pathlib.Path) -> None:
@@ -93,16 +132,31 @@ def main() -> None:
         nargs="+",
         help="plot the rows of these CSVs together (later files replace earlier rows)",
     )
+    parser.add_argument(
+        "--from-runs",
+        type=pathlib.Path,
+        nargs="+",
+        metavar="DIR",
+        help="write NAME.csv and NAME.png from these finished `jaxsph run cylinder` folders",
+    )
     args = parser.parse_args()
     if args.replot:
         # a later file's row replaces an earlier one with the same Re, resolution and model
         rows = {}
         for path in args.replot:
             for row in map(_numeric, csv.DictReader(path.open())):
-                rows[(row["re"], row["resolution"], row["no_slip"])] = row
+                rows[(row["re"], row["resolution"], row["no_slip"], *map(row.get, CHANNEL))] = row
         out = RESULTS / f"{args.name}.png"
         plot(list(rows.values()), out)
         print(f"wrote {out}")
+        return
+    if args.from_runs:
+        RESULTS.mkdir(exist_ok=True)
+        rows = from_runs(args.from_runs)
+        path = RESULTS / f"{args.name}.csv"
+        write_csv(rows, path)
+        plot(rows, path.with_suffix(".png"))
+        print(f"wrote {path} and {path.with_suffix('.png')}")
         return
     extra = {"upstream": args.upstream, "downstream": args.downstream, "width": args.width}
     if args.quick:
@@ -133,11 +187,7 @@ def main() -> None:
                     },
                     flush=True,
                 )
-                keys = sorted({k for r in rows for k in r})
-                with path.open("w", newline="") as f:
-                    writer = csv.DictWriter(f, fieldnames=keys)
-                    writer.writeheader()
-                    writer.writerows(rows)
+                write_csv(rows, path)
     plot(rows, path.with_suffix(".png"))
     print(f"wrote {path} and {path.with_suffix('.png')}")
 

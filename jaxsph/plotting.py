@@ -16,7 +16,8 @@ def _read_csv(path: pathlib.Path) -> list[dict]:
 def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.Path) -> None:
     """Two panels: L/D vs Re (seed Fig. 3) and St vs Re (seed Fig. 4), with reference data.
 
-    ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal);
+    ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal, and
+    the channel's upstream, downstream and width when known: one line per variant);
     ``reference`` is the folder with wake_length.csv and strouhal_williamson.csv (skipped when
     missing).
     """
@@ -35,10 +36,17 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     if st_ref.exists():
         re_w = np.linspace(50, 180, 100)
         ax_s.plot(re_w, -3.3265 / re_w + 0.1816 + 1.6e-4 * re_w, "k-", label="Williamson 1988")
-    variants = sorted({(r["resolution"], r["no_slip"]) for r in rows})
-    for resolution, no_slip in variants:
-        sel = [r for r in rows if (r["resolution"], r["no_slip"]) == (resolution, no_slip)]
+
+    def variant(r):
+        channel = tuple(r.get(k) for k in ("upstream", "downstream", "width"))
+        return r["resolution"], r["no_slip"], channel
+
+    for key in sorted(set(map(variant, rows)), key=str):
+        resolution, no_slip, (up, down, width) = key
+        sel = [r for r in rows if variant(r) == key]
         label = f"D/dx={resolution}, {no_slip}"
+        if width is not None:
+            label += f", {up:g}+{down:g} x {width:g} D"
         steady = [(r["re"], r["wake_length_over_d"]) for r in sel if r["wake_length_over_d"]]
         shed = [(r["re"], r["strouhal"]) for r in sel if r["strouhal"]]
         if steady:
@@ -49,7 +57,8 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     ax_s.set(xlabel="Re", ylabel="St", title="Strouhal number")
     for ax in (ax_l, ax_s):
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:  # a panel can be empty (no steady run)
+            ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
