@@ -7,7 +7,8 @@ against Williamson (1988) from the reference CSVs shipped in ``../shared/referen
 present). Members run one after another; the vmapped sweep is issue #4.
 
     python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
-    python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 5 up, 12 down, 10 wide
+    python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 10 up, 12 down, 20 wide
+    python experiments/cylinder_sweep.py --re 100 --upstream 5 --width 10  # the older tables' channel
     python experiments/cylinder_sweep.py --re 50 60 80 100 150 --resolution 6 \
         --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6_shedding
     python experiments/cylinder_sweep.py --re 100 --resolution 6 --set cfl=0.125 --name dx6_cfl
@@ -112,10 +113,12 @@ def main() -> None:
     parser.add_argument("--re", type=float, nargs="+", default=[20, 40, 100])
     parser.add_argument("--resolution", type=int, nargs="+", default=[10])
     parser.add_argument("--no-slip", nargs="+", default=["proper"])
-    parser.add_argument("--upstream", type=float, default=5.0)
+    # the channel where St meets Williamson at D/dx 10 (README, "The inflow distance and the
+    # width set St"); the 5 D + 12 D x 10 D channel of the older tables reads St 5-10 % high
+    parser.add_argument("--upstream", type=float, default=10.0)
     parser.add_argument("--downstream", type=float, default=12.0)
     parser.add_argument(
-        "--width", type=float, default=10.0, help="channel width (blockage 1/width)"
+        "--width", type=float, default=20.0, help="channel width (blockage 1/width)"
     )
     parser.add_argument(
         "--set",
