@@ -8,7 +8,7 @@ present). Members run one after another; the vmapped sweep is issue #4.
 
     python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
     python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 10 up, 12 down, 20 wide
-    python experiments/cylinder_sweep.py --re 100 --upstream 5 --width 10  # the older tables' channel
+    python experiments/cylinder_sweep.py --re 100 --upstream 5 --width 10  # older tables' channel
     python experiments/cylinder_sweep.py --re 50 60 80 100 150 --resolution 6 \
         --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6_shedding
     python experiments/cylinder_sweep.py --re 100 --resolution 6 --set cfl=0.125 --name dx6_cfl
@@ -42,17 +42,23 @@ REFERENCE = HERE.parent.parent / "shared" / "reference"
 CHANNEL = ("upstream", "downstream", "width")
 
 
-def summary_row(summary: dict, wall_time_s: float) -> dict:
-    """One CSV row from a cylinder run's summary.json: its parameters' identity (Re,
-    resolution, no-slip model, channel), every metric, and the run's bookkeeping."""
-    params = summary["params"]
+def make_row(params: dict, metrics: dict, **bookkeeping) -> dict:
+    """One CSV row: the run's identity (Re, resolution, no-slip model, channel), its metrics
+    and ``bookkeeping`` (status, steps, particles, wall time)."""
     row = {key: params[key] for key in ("re", "resolution", "no_slip", *CHANNEL)}
-    row.update(summary["metrics"])
-    row["status"] = summary["status"]
-    row["steps"] = summary["steps"]
-    row["particles"] = summary["particles"]
-    row["wall_time_s"] = round(wall_time_s, 1)
-    return row
+    return {**row, **metrics, **bookkeeping}
+
+
+def summary_row(summary: dict, wall_time_s: float) -> dict:
+    """The row of a cylinder run's summary.json."""
+    return make_row(
+        summary["params"],
+        summary["metrics"],
+        status=summary["status"],
+        steps=summary["steps"],
+        particles=summary["particles"],
+        wall_time_s=round(wall_time_s, 1),
+    )
 
 
 def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
@@ -73,9 +79,30 @@ def run_one(re: float, resolution: int, no_slip: str, extra: dict) -> dict:
 
 
 def from_runs(folders: list[pathlib.Path]) -> list[dict]:
-    """Rows from the summary.json of finished ``jaxsph run cylinder`` output folders."""
+    """Rows from finished ``jaxsph run cylinder`` folders (summary.json) and ``jaxsph sweep
+    cylinder`` folders (sweep.csv; sweep.json records the parameters the members share)."""
     rows = []
     for folder in folders:
+        if (folder / "sweep.json").exists():
+            info = json.loads((folder / "sweep.json").read_text())
+            if info["scene"] != "cylinder" or "params" not in info:
+                raise SystemExit(f"{folder}: not a cylinder sweep that records its parameters")
+            seconds = round(info["run_time_s"], 1)  # the members ran as one program
+            for member in csv.DictReader((folder / "sweep.csv").open()):
+                own = {"status", "steps", "t_end", "fluid_particles", *info["varied"]}
+                metrics = {k: v for k, v in member.items() if k not in own}
+                params = {**info["params"], **{k: member[k] for k in info["varied"]}}
+                rows.append(
+                    make_row(
+                        params,
+                        metrics,
+                        status=member["status"],
+                        steps=member["steps"],
+                        particles="",
+                        wall_time_s=seconds,
+                    )
+                )
+            continue
         summary = json.loads((folder / "summary.json").read_text())
         if summary["scene"] != "cylinder":
             raise SystemExit(f"{folder}: scene {summary['scene']!r}, expected 'cylinder'")
@@ -158,7 +185,7 @@ def main() -> None:
         rows = from_runs(args.from_runs)
         path = RESULTS / f"{args.name}.csv"
         write_csv(rows, path)
-        plot(rows, path.with_suffix(".png"))
+        plot([_numeric(r) for r in csv.DictReader(path.open())], path.with_suffix(".png"))
         print(f"wrote {path} and {path.with_suffix('.png')}")
         return
     extra = {"upstream": args.upstream, "downstream": args.downstream, "width": args.width}

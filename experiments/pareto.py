@@ -6,7 +6,8 @@ cylinder``): |L/D - 2.24| / 2.24 at Re 40 (2.24: the middle of the 2.13-2.35 ref
 includes the confinement's bias, which no numerical setting removes.
 
 For each nx, one factor at a time around the default numerics (float64, cg_tol 1e-8, cfl
-0.25, shifting C = 0.2, Wendland C2, h/dx 1.3), plus the three presets. Each run's wall time is
+0.25, shifting C = 0.2 with the scene's transfer order (1 for TGV, 2 for the cylinder), Wendland
+C2, h/dx 1.3), plus the three presets and the other shifting order. Each run's wall time is
 ``run_time_s`` of summary.json (compile excluded; one run each, so expect ~10 % noise on this
 2-core machine). Writes experiments/results/pareto.csv and pareto.png.
 
@@ -33,13 +34,25 @@ VARIANTS = {
     "cfl 0.5": {"cfl": 0.5},
     "cfl 0.125": {"cfl": 0.125},
     "no shifting": {"shifting": False},
+    "shifting order 1": {"shifting_order": 1},
+    "shifting order 2": {"shifting_order": 2},
     "quintic": {"kernel": "quintic_spline"},
     "cubic": {"kernel": "cubic_spline"},
     "float32, cfl 0.5": {"precision": "float32", "cfl": 0.5},
 }
 # the 4 D + 8 D x 8 D channel (blockage 0.125) of the README table
 CYLINDER = {"re": 40.0, "width": 8.0, "t_end": 40.0, "average_window": 10.0}
-CYLINDER_VARIANTS = ("float32", "cg_tol 1e-4", "cg_tol 1e-6", "cfl 0.5", "cfl 0.125")
+SCENE_VARIANTS = {  # each scene's default shifting order is not a variant of its own
+    "taylor-green": tuple(k for k in VARIANTS if k != "shifting order 1"),
+    "cylinder": (
+        "float32",
+        "cg_tol 1e-4",
+        "cg_tol 1e-6",
+        "cfl 0.5",
+        "cfl 0.125",
+        "shifting order 1",
+    ),
+}
 WAKE_LENGTH_RE40 = 2.24  # middle of the 2.13-2.35 band (wake_length.csv)
 SCENE_SETUP = {
     # scene: (resolution parameter, fixed parameters, error column, plot title)
@@ -71,9 +84,7 @@ def main() -> None:
     args = parser.parse_args()
     size, fixed, error, title = SCENE_SETUP[args.scene]
     resolutions = args.nx or ([25, 50, 100] if args.scene == "taylor-green" else [5, 6])
-    variants = [
-        (k, v) for k, v in VARIANTS.items() if args.scene != "cylinder" or k in CYLINDER_VARIANTS
-    ]
+    variants = [(k, VARIANTS[k]) for k in SCENE_VARIANTS[args.scene]]
     plan = [(f"preset {name}", {"preset": name}) for name in PRESETS] + variants
     rows = []
     RESULTS.mkdir(exist_ok=True)

@@ -169,6 +169,7 @@ def cmd_sweep(args) -> int:
         {
             "scene": args.scene,
             "varied": result.varied,
+            "params": result.params,
             "members": len(result.rows),
             "compiled_programs": result.groups,
             "devices": result.devices,

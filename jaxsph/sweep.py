@@ -35,10 +35,12 @@ from jaxsph.state import Kind
 
 @dataclasses.dataclass
 class SweepResult:
-    """One row per member (its varied values, metrics, status, steps) and timings."""
+    """One row per member (its varied values, metrics, status, steps), the resolved
+    parameters all members share (``params``: defaults, preset and ``fixed``), and timings."""
 
     rows: list[dict]
     varied: list[str]
+    params: dict
     groups: int
     compile_time_s: float
     run_time_s: float
@@ -148,7 +150,8 @@ def sweep(
         compile_s, run_s = compile_s + c, run_s + r
         for i, member, final, history in zip(indices, group, finals, histories, strict=True):
             rows[i] = _row(member, list(vary), final, history)
-    return SweepResult(rows, list(vary), len(groups), compile_s, run_s, n_devices)
+    shared = {k: v for k, v in built[0].values.items() if k not in vary}
+    return SweepResult(rows, list(vary), shared, len(groups), compile_s, run_s, n_devices)
 
 
 def _row(member: Scene, varied: list[str], final, history: dict) -> dict:

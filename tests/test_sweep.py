@@ -104,7 +104,11 @@ def test_cli_sweep_writes_csv_json_and_plot(tmp_path, capsys):
         rows = list(csv.DictReader(f))
     assert [float(r["re"]) for r in rows] == [50.0, 100.0]
     assert all(r["status"] == "ok" for r in rows)
-    assert json.loads((out / "sweep.json").read_text())["compiled_programs"] == 1
+    info = json.loads((out / "sweep.json").read_text())
+    assert info["compiled_programs"] == 1
+    # the shared resolved parameters make the sweep self-describing; the varied one is not one
+    assert info["params"]["nx"] == 16 and info["params"]["t_end"] == 0.2
+    assert "re" not in info["params"] and info["params"]["precision"] == "float64"
     assert (out / "sweep.png").stat().st_size > 0
 
 
