@@ -29,7 +29,13 @@ from jaxtyping import Array, Bool, Float, Int
 from jaxsph.neighbors import materialize
 
 OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for these operators
-COARSEST_CELLS = 256  # coarsening stops at or below this many cells (dense Cholesky there)
+# Coarsening stops at or below this many cells (dense Cholesky there). Below 128 rows,
+# OpenBLAS's dpotrf/spotrf (which jaxlib's CPU Cholesky calls, through scipy) factor on one
+# thread on any core count (interface/lapack/potrf.c: threads = min(cores, n / 64) in double);
+# from 128 rows on it starts a second thread that competes with XLA's own, and the
+# factorization that should take 0.1 ms took 1-250 ms: the default cylinder step (coarsest
+# 130 cells) ran 92.6 ms with 256 here against 68.5 ms with 127, alone on 2 cores.
+COARSEST_CELLS = 127
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
 
