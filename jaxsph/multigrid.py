@@ -33,8 +33,9 @@ OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for thes
 # OpenBLAS's dpotrf/spotrf (which jaxlib's CPU Cholesky calls, through scipy) factor on one
 # thread on any core count (interface/lapack/potrf.c: threads = min(cores, n / 64) in double);
 # from 128 rows on it starts a second thread that competes with XLA's own, and the
-# factorization that should take 0.1 ms took 1-250 ms: the default cylinder step (coarsest
-# 130 cells) ran 92.6 ms with 256 here against 68.5 ms with 127, alone on 2 cores.
+# factorization that should take 0.1 ms took 1-250 ms: the default cylinder's first 231 steps
+# (coarsest 130 cells) ran 92.6 ms per step with 256 here against 68.5 ms with 127 alone on 2
+# cores, about 2x faster with other runs sharing the cores (the whole run: 196 -> 182 s alone).
 COARSEST_CELLS = 127
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
