@@ -33,13 +33,11 @@ import numpy as np
 
 import jaxsph
 from jaxsph.cli import parse_assignments
+from jaxsph.plotting import CHANNEL
 
 HERE = pathlib.Path(__file__).parent
 RESULTS = HERE / "results"
 REFERENCE = HERE.parent.parent / "shared" / "reference"
-
-
-CHANNEL = ("upstream", "downstream", "width")
 
 
 def make_row(params: dict, metrics: dict, **bookkeeping) -> dict:
@@ -88,8 +86,8 @@ def from_runs(folders: list[pathlib.Path]) -> list[dict]:
             if info["scene"] != "cylinder" or "params" not in info:
                 raise SystemExit(f"{folder}: not a cylinder sweep that records its parameters")
             seconds = round(info["run_time_s"], 1)  # the members ran as one program
+            own = {"status", "steps", "t_end", "fluid_particles", *info["varied"]}
             for member in csv.DictReader((folder / "sweep.csv").open()):
-                own = {"status", "steps", "t_end", "fluid_particles", *info["varied"]}
                 metrics = {k: v for k, v in member.items() if k not in own}
                 params = {**info["params"], **{k: member[k] for k in info["varied"]}}
                 rows.append(
@@ -167,11 +165,13 @@ def main() -> None:
         type=pathlib.Path,
         nargs="+",
         metavar="DIR",
-        help="write NAME.csv and NAME.png from these finished `jaxsph run cylinder` folders",
+        help="write NAME.csv and NAME.png from finished `jaxsph run cylinder` or `jaxsph sweep "
+        "cylinder` folders",
     )
     args = parser.parse_args()
     if args.replot:
-        # a later file's row replaces an earlier one with the same Re, resolution and model
+        # a later file's row replaces an earlier one with the same Re, resolution, model and
+        # channel
         rows = {}
         for path in args.replot:
             for row in map(_numeric, csv.DictReader(path.open())):

@@ -13,6 +13,9 @@ def _read_csv(path: pathlib.Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+CHANNEL = ("upstream", "downstream", "width")  # a cylinder run's channel, in D
+
+
 def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.Path) -> None:
     """Two panels: L/D vs Re (seed Fig. 3) and St vs Re (seed Fig. 4), with reference data.
 
@@ -38,7 +41,7 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
         ax_s.plot(re_w, -3.3265 / re_w + 0.1816 + 1.6e-4 * re_w, "k-", label="Williamson 1988")
 
     def variant(r):
-        channel = tuple(r.get(k) for k in ("upstream", "downstream", "width"))
+        channel = tuple(r.get(k) for k in CHANNEL)
         return r["resolution"], r["no_slip"], channel
 
     for key in sorted(set(map(variant, rows)), key=str):
