@@ -5,6 +5,8 @@ run exits 3 and still leaves a summary."""
 import contextlib
 import io as stdio
 import json
+import subprocess
+import sys
 import time
 import xml.etree.ElementTree as ET
 
@@ -107,6 +109,17 @@ def test_dt_at_the_limit_is_accepted(no_simulate, capsys, tmp_path):
     assert scene.n_steps * float(scene.params.dt) == pytest.approx(0.02)
     assert scene.config.capacity == N_SMALL
     assert capsys.readouterr().err == ""
+
+
+def test_python_m_jaxsph_is_the_cli_with_its_exit_codes():
+    proc = subprocess.run(
+        [sys.executable, "-m", "jaxsph", "run", TGV, "--set", "nx=4"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == EXIT_BAD_INPUT
+    assert proc.stderr.strip().splitlines()[-1].startswith("jaxsph: error: parameter 'nx'")
 
 
 def test_scenes_lists_every_scene_and_parameter(capsys):
