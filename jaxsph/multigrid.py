@@ -8,8 +8,9 @@ are Galerkin, ``A_{l+1} = P^T A_l P``: since every neighbour lies in the 3 x 3 b
 particle's cell, each coarse operator is a nine-point stencil on its grid.
 
 The preconditioner is one symmetric V(1,1) cycle from a zero guess: damped Jacobi
-(``OMEGA`` = 2/3) before and after the coarse correction on every level and a dense
-Cholesky solve on the coarsest. It is a fixed symmetric positive-definite linear map, so
+(``OMEGA`` = 2/3) before and after the coarse correction on every level, each coarse
+correction over-corrected by ``CORRECTION_SCALE`` = 1.5, and a dense Cholesky solve on the
+coarsest. It is a fixed symmetric positive-definite linear map, so
 plain preconditioned CG applies (e.g. Vanek, Mandel & Brezina 1996 for aggregation; Saad,
 Iterative Methods for Sparse Linear Systems, 2003, Sec. 13). Where the fine operator has no
 Dirichlet row (closed or periodic boxes) the coarsest matrix gets the same rank-one gauge
@@ -37,6 +38,16 @@ OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for thes
 # (coarsest 130 cells) ran 92.6 ms per step with 256 here against 68.5 ms with 127 alone on 2
 # cores, about 2x faster with other runs sharing the cores (the whole run: 196 -> 182 s alone).
 COARSEST_CELLS = 127
+# Over-correction of every coarse-grid correction, x += CORRECTION_SCALE P e. Piecewise-constant
+# aggregation makes P^T A P about twice too stiff for smooth errors, so the plain (scale 1)
+# correction falls short (Braess 1995 over-corrects; smoothed aggregation, Vanek, Mandel &
+# Brezina 1996, smooths P instead). With an exact coarse solve, I - s Pi (Pi the A-orthogonal
+# projection onto the coarse space) contracts in the energy norm for 0 < s < 2, so the
+# two-level cycle stays SPD; the nested cycle is checked by the tests. Cold-start iterations
+# to 1e-8 on the jittered test problems, scale 1.0 / 1.3 / 1.5 / 1.7 / 2.0: about
+# 33 / 27 / 25 / 25 / 26 in the cylinder channel; the cavity 25 -> 21 (1.0 -> 1.5). The default
+# cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step.
+CORRECTION_SCALE = 1.5
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
 
@@ -223,7 +234,7 @@ def v_cycle_preconditioner(
 
         x = OMEGA * r / d
         e = cycle(depth + 1, restrict(level, r - apply(x)))
-        x = x + materialize(e)[jnp.asarray(level.parent)]
+        x = x + CORRECTION_SCALE * materialize(e)[jnp.asarray(level.parent)]
         return smooth(apply, d, r, x)
 
     def precondition(r):
@@ -232,7 +243,7 @@ def v_cycle_preconditioner(
         e = materialize(jnp.concatenate([cycle(0, coarse_r[:-1]), jnp.zeros(1, dtype=r.dtype)]))
         # every gathered vector is materialised first: XLA's fusion would otherwise recompute
         # it once per gathered element (``neighbors.materialize``)
-        x = materialize(x + jnp.where(unknown, e[cell], 0.0))
+        x = materialize(x + CORRECTION_SCALE * jnp.where(unknown, e[cell], 0.0))
         x = jnp.where(unknown, smooth(matvec, diagonal, r, x), 0.0)
         return jnp.where(unknown, x, r)
 

@@ -124,7 +124,8 @@ def test_multigrid_cg_reaches_the_jacobi_solution_in_fewer_iterations(name):
     source = 1e3 * smooth_source(state)
     reference, res_ref = solve(problem, source, use_grid=False, tol=1e-12, maxiter=20_000)
     assert float(res_ref) < 1e-11
-    budget = 35  # the channel's hierarchy (640, 160, 40 cells) needs about 33
+    # the channel's hierarchy (640, 160, 40 cells) needs about 25 (33 without over-correction)
+    budget = 27
     p_mg, res_mg = solve(problem, source, use_grid=True, tol=1e-8, maxiter=budget)
     _, res_jacobi = solve(problem, source, use_grid=False, tol=1e-8, maxiter=budget)
     print(
