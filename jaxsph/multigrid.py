@@ -45,8 +45,8 @@ COARSEST_CELLS = 127
 # projection onto the coarse space) contracts in the energy norm for 0 < s < 2, so the
 # two-level cycle stays SPD; the nested cycle is checked by the tests. Cold-start iterations
 # to 1e-8 on the jittered test problems, scale 1.0 / 1.3 / 1.5 / 1.7 / 2.0: about
-# 33 / 27 / 25 / 25 / 26 in the cylinder channel; the cavity 25 -> 21 (1.0 -> 1.5). The default
-# cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step.
+# 33 / 27 / 25 / 25 / 26 in the cylinder channel; cavity 25 -> 21, periodic 23 -> 20 (1.0 ->
+# 1.5). The default cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step.
 CORRECTION_SCALE = 1.5
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
