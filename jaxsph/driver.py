@@ -33,7 +33,7 @@ import numpy as np
 from jaxsph import boundaries, io
 from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
 from jaxsph.integrate import StepDiagnostics, rollout
-from jaxsph.neighbors import cell_coordinates
+from jaxsph.neighbors import cell_coordinates, sort_by_cell
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import Scene
 from jaxsph.state import Config, Kind, State, Status, describe_status
@@ -69,13 +69,19 @@ _COMPILED: dict = {}
 compile_count = 0  # number of chunk compilations in this process (tests check reuse)
 
 
+def chunk_rollout(config: Config, state: State, params, length: int, stop_at):
+    """One chunk of a run: relabel the slots in cell order (``neighbors.sort_by_cell``), then
+    ``rollout`` up to ``length`` steps, stopping at step ``stop_at``."""
+    return rollout(config, sort_by_cell(config, state), params, length, stop_at=stop_at)
+
+
 def _compiled_chunk(scene: Scene, length: int, state: State):
     """AOT-compiled chunk ``(state, params, stop_at) -> (state, diags, taken)``, cached."""
     global compile_count
     leaves = jax.tree_util.tree_leaves((state, scene.params))
     key = (scene.config, length, tuple((x.shape, x.dtype) for x in leaves))
     if key not in _COMPILED:
-        fn = jax.jit(lambda s, p, stop: rollout(scene.config, s, p, length, stop_at=stop))
+        fn = jax.jit(lambda s, p, stop: chunk_rollout(scene.config, s, p, length, stop))
         stop = jnp.asarray(0, dtype=jnp.int32)
         _COMPILED[key] = fn.lower(state, scene.params, stop).compile()
         compile_count += 1

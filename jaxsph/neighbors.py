@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float, Int
 
-from jaxsph.state import Config, Status
+from jaxsph.state import Config, State, Status
 
 
 class Neighbors(eqx.Module):
@@ -87,6 +87,23 @@ def materialize(field: Array) -> Array:
     """
     rows = jnp.arange(field.shape[0])
     return jnp.zeros_like(field).at[rows].set(field, unique_indices=True, indices_are_sorted=True)
+
+
+def sort_by_cell(config: Config, state: State) -> State:
+    """Relabel the slots in cell-list order (active particles by flat cell, inactive last).
+
+    A permutation: the physics is unchanged (up to the summation order of the pair sums), but
+    neighbours then sit close in memory, so the [N, K] gathers stay local. The circulating
+    channel scrambles slots (a particle leaving at the outflow comes back at the inflow in its
+    old slot): a late state of the Re 80 cylinder (48,156 slots) took 0.89x the time per step
+    sorted.
+    """
+    cell = cell_coordinates(config, jax.lax.stop_gradient(state.position))
+    nx, ny = config.cells_per_axis
+    key = jnp.where(state.active, cell[:, 0] * ny + cell[:, 1], nx * ny)
+    n = key.shape[0]
+    _, order = jax.lax.sort((key.astype(jnp.int32), jnp.arange(n, dtype=jnp.int32)), num_keys=1)
+    return state.relabelled(order)
 
 
 @jax.named_scope("neighbours")

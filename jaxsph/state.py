@@ -20,6 +20,7 @@ import enum
 import math
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
@@ -319,6 +320,12 @@ class State(eqx.Module):
     time: Float[Array, ""]
     step: Int[Array, ""]
     status: Int[Array, ""]
+
+    def relabelled(self, order: Int[Array, " n"]) -> State:
+        """The same particles, slot i holding the particle of former slot ``order[i]`` (a
+        permutation). Every per-particle leaf has the slots on its leading axis; the scalars
+        (time, step, status) stay."""
+        return jax.tree_util.tree_map(lambda a: a[order] if a.ndim else a, self)
 
     @property
     def is_fluid(self):

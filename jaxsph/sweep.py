@@ -26,8 +26,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsph import scenes
-from jaxsph.driver import chunk_plan, history_dict, plain_value, status_message
-from jaxsph.integrate import rollout
+from jaxsph.driver import chunk_plan, chunk_rollout, history_dict, plain_value, status_message
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import ParameterError, Scene
 from jaxsph.state import Kind
@@ -98,7 +97,7 @@ def run_group(
         state, params, stop = _shard((state, params, stop), devices)
 
     def chunk(s, p, k):
-        return rollout(config, s, p, length, stop_at=k)
+        return chunk_rollout(config, s, p, length, k)
 
     t0 = time.perf_counter()
     compiled = jax.jit(jax.vmap(chunk)).lower(state, params, stop).compile()

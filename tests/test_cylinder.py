@@ -9,6 +9,7 @@ import pytest
 from jaxsph import driver, integrate, scenes
 from jaxsph.boundaries import ChannelBuffers
 from jaxsph.integrate import buffer_transitions, buffer_velocity, rollout
+from jaxsph.neighbors import sort_by_cell
 from jaxsph.state import Kind, Params, State, Status
 
 SMALL = {"resolution": 6, "upstream": 2.0, "downstream": 3.0, "width": 4.0, "re": 5.0}
@@ -19,8 +20,9 @@ def small():
     return scenes.build("cylinder", {**SMALL, "t_end": 3.0, "ramp_time": 0.5})
 
 
-def run_steps(scene, params, n):
-    return jax.jit(lambda s, p: rollout(scene.config, s, p, n))(scene.state, params)
+def run_steps(scene, params, n, state=None):
+    state = scene.state if state is None else state
+    return jax.jit(lambda s, p: rollout(scene.config, s, p, n))(state, params)
 
 
 def test_force_on_cylinder_in_still_fluid_is_zero(small):
@@ -32,11 +34,16 @@ def test_force_on_cylinder_in_still_fluid_is_zero(small):
     assert float(jnp.max(jnp.abs(final.velocity))) < 1e-10
 
 
-def test_circulating_channel_keeps_its_budget_and_books_no_slot_twice(small):
-    result = driver.simulate(small)
-    final, history = result.final, result.history
+@pytest.fixture(scope="module")
+def small_rollout(small):
+    """The whole small run as one ``rollout`` (slots keep their identity: no relabelling)."""
+    return run_steps(small, small.params, small.n_steps)
+
+
+def test_circulating_channel_keeps_its_budget_and_books_no_slot_twice(small, small_rollout):
+    final, diags, _ = small_rollout
     n0 = int(np.sum(np.asarray(small.state.kind) == Kind.FLUID))
-    n_fluid = history["n_fluid"]
+    n_fluid = np.asarray(diags.n_fluid)
     print(f"fluid particles: initial {n0}, min {n_fluid.min()}, max {n_fluid.max()}")
     # uniform inflow moves whole lattice columns across the buffer edges at once, so the count
     # steps by up to one column (1/cols of the budget: 0.8 % in the default channel)
@@ -55,6 +62,35 @@ def test_circulating_channel_keeps_its_budget_and_books_no_slot_twice(small):
     d = np.linalg.norm(x[:, None, :] - x[None, :, :], axis=-1) + np.eye(len(x))
     assert d.min() > 0.2 * small.config.dx
     assert int(final.status) == 0
+
+
+def test_relabelling_the_slots_changes_no_physics(small, small_rollout):
+    """``jaxsph.run`` sorts the slots by cell before every chunk (``sort_by_cell``). From a
+    late state of the recycling channel (freed and reused slots), steps from the sorted state
+    give the same particles as steps from the stored one, up to round-off; a whole driver run
+    gives the same forces as one unsorted rollout until round-off has grown (it doubles about
+    every 3 steps here; buffer crossings then come a step apart)."""
+    late, diags, _ = small_rollout
+
+    def particles(state):  # the live particles as rows, in a slot-independent order
+        kind = np.asarray(state.kind)
+        rows = np.column_stack(
+            [np.asarray(state.position), np.asarray(state.velocity), np.asarray(state.pressure)]
+        )[kind != Kind.INACTIVE]
+        return rows[np.lexsort(np.round(rows[:, :2], 6).T)]
+
+    sorted_late = sort_by_cell(small.config, late)
+    assert not np.array_equal(np.asarray(sorted_late.kind), np.asarray(late.kind))
+    stored, _, _ = run_steps(small, small.params, 5, late)
+    relabelled, _, _ = run_steps(small, small.params, 5, sorted_late)
+    np.testing.assert_allclose(particles(relabelled), particles(stored), rtol=0, atol=1e-11)
+
+    history = driver.simulate(small).history
+    np.testing.assert_array_equal(history["n_fluid"][:60], np.asarray(diags.n_fluid)[:60])
+    force = np.asarray(diags.force_pressure) + np.asarray(diags.force_viscous)
+    total = history["force_pressure_x"] + history["force_viscous_x"]
+    np.testing.assert_allclose(total[:60], force[:60, 0], rtol=1e-9)
+    np.testing.assert_allclose(total.mean(), force[:, 0].mean(), rtol=1e-3)
 
 
 def test_buffer_transitions_recycle_each_free_slot_once():

@@ -9,7 +9,7 @@ import pytest
 import jaxsph  # noqa: F401  (enables float64)
 from jaxsph import neighbors as _nb
 from jaxsph.neighbors import displacement, wrap_periodic
-from jaxsph.state import Config, Status
+from jaxsph.state import Config, Kind, State, Status
 
 DX = 0.05
 N_INACTIVE = 12
@@ -266,3 +266,33 @@ def test_compaction_keeps_the_first_k_hits_in_column_order(width, k):
         hits = np.flatnonzero(within[row])[:k]
         assert mask[row].sum() == len(hits) and mask[row, : len(hits)].all()
         np.testing.assert_array_equal(col[row, : len(hits)], hits)
+
+
+def test_sort_by_cell_is_a_permutation_into_cell_order(case):
+    config, position, active, _ = case
+    n = len(position)
+    rng = np.random.default_rng(7)
+    state = State(
+        position=jnp.asarray(position),
+        velocity=jnp.asarray(rng.normal(size=(n, 2))),
+        pressure=jnp.arange(n, dtype=jnp.float64),
+        density=jnp.asarray(rng.uniform(0.9, 1.1, n)),
+        mass=jnp.full(n, 2.0),
+        kind=jnp.where(jnp.asarray(active), Kind.FLUID, Kind.INACTIVE).astype(jnp.int32),
+        time=jnp.asarray(0.5),
+        step=jnp.asarray(3),
+        status=jnp.asarray(0),
+    )
+    out = jax.jit(_nb.sort_by_cell, static_argnums=0)(config, state)
+    order = np.asarray(out.pressure).astype(int)  # pressure held each slot's old index
+    assert sorted(order.tolist()) == list(range(n))
+    for name in ("position", "velocity", "density", "mass", "kind"):
+        np.testing.assert_array_equal(getattr(out, name), np.asarray(getattr(state, name))[order])
+    assert (float(out.time), int(out.step), int(out.status)) == (0.5, 3, 0)
+    live = np.asarray(out.active)
+    assert live[: live.sum()].all() and not live[live.sum() :].any()  # inactive slots last
+    cell = np.asarray(_nb.cell_coordinates(config, out.position))
+    flat = cell[:, 0] * config.cells_per_axis[1] + cell[:, 1]
+    assert np.all(np.diff(flat[live]) >= 0)
+    same_cell = np.diff(flat[live]) == 0
+    assert np.all(np.diff(order[live])[same_cell] > 0)  # stable: slot order within a cell
