@@ -67,17 +67,22 @@ def test_cylinder_gradients_match_finite_differences():
 
 
 def test_cylinder_outputs_equal_the_summary_metrics():
-    """The differentiable outputs are the summary's numbers (same run, same formulas)."""
+    """The differentiable outputs are the summary's numbers: the summary's formulas applied to
+    the same (unrelabelled) rollout. A ``jaxsph run`` relabels its slots between chunks, which
+    changes the pair sums' order and so the round-off-level cl_rms of this symmetric flow."""
     scene = scenes.build("cylinder", {**CYLINDER, "re": 30.0, "t_end": 3.0, "ramp_time": 1.0})
     names = ("cd_mean", "cd_viscous_mean", "cl_rms", "wake_length_over_d")
     values, status = jax.jit(sensitivity.outputs_fn(scene, names, checkpoint="none"))(
         sensitivity.base_values(scene, ("re",))
     )
-    metrics = driver.simulate(scene).summary["metrics"]
+    final, diags, _ = jax.jit(lambda s, p: rollout(scene.config, s, p, scene.n_steps))(
+        scene.state, scene.params
+    )
+    metrics = scene.metrics(scene.state, final, driver.history_dict(diags))
     assert int(status) == 0
     print({k: (float(values[k]), metrics[k]) for k in names})
     for name in names:
-        assert float(values[name]) == pytest.approx(metrics[name], rel=1e-9, abs=1e-12), name
+        assert float(values[name]) == pytest.approx(float(metrics[name]), rel=1e-9, abs=1e-12), name
 
 
 def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):
