@@ -98,12 +98,22 @@ def sort_by_cell(config: Config, state: State) -> State:
     old slot): a late state of the Re 80 cylinder (48,156 slots) took 0.89x the time per step
     sorted.
     """
-    cell = cell_coordinates(config, jax.lax.stop_gradient(state.position))
-    nx, ny = config.cells_per_axis
-    key = jnp.where(state.active, cell[:, 0] * ny + cell[:, 1], nx * ny)
-    n = key.shape[0]
-    _, order = jax.lax.sort((key.astype(jnp.int32), jnp.arange(n, dtype=jnp.int32)), num_keys=1)
+    cell_id = flat_cells(config, jax.lax.stop_gradient(state.position), state.active)
+    _, order = sorted_by_cell(cell_id)
     return state.relabelled(order)
+
+
+def flat_cells(config: Config, position: Float[Array, "n 2"], active: Bool[Array, " n"]):
+    """Flat cell ``cx * ny + cy`` of each active particle; the number of cells if inactive."""
+    cell = cell_coordinates(config, position)
+    nx, ny = config.cells_per_axis
+    return jnp.where(active, cell[:, 0] * ny + cell[:, 1], nx * ny).astype(jnp.int32)
+
+
+def sorted_by_cell(cell_id: Int[Array, " n"]):
+    """(cell ids in ascending order, the slots in that order): a stable sort by cell."""
+    slots = jnp.arange(cell_id.shape[0], dtype=jnp.int32)
+    return jax.lax.sort((cell_id, slots), num_keys=1)
 
 
 @jax.named_scope("neighbours")
@@ -131,11 +141,8 @@ def find_neighbors(
     n_cells = nx * ny
     position = jax.lax.stop_gradient(position)
 
-    cell = cell_coordinates(config, position)
-    cell_id = jnp.where(active, cell[:, 0] * ny + cell[:, 1], n_cells)
-    sorted_cell, order = jax.lax.sort(
-        (cell_id.astype(jnp.int32), jnp.arange(n, dtype=jnp.int32)), num_keys=1
-    )
+    cell_id = flat_cells(config, position, active)
+    sorted_cell, order = sorted_by_cell(cell_id)
     starts = jnp.searchsorted(sorted_cell, jnp.arange(n_cells + 1, dtype=jnp.int32))
     starts = starts.astype(jnp.int32)
     counts = starts[1:] - starts[:-1]
@@ -184,7 +191,7 @@ def find_neighbors(
     return Neighbors(
         index=index.astype(jnp.int32),
         mask=mask,
-        cell=cell_id.astype(jnp.int32),
+        cell=cell_id,
         status=status.astype(jnp.int32),
     )
 
