@@ -111,9 +111,14 @@ def flat_cells(config: Config, position: Float[Array, "n 2"], active: Bool[Array
 
 
 def sorted_by_cell(cell_id: Int[Array, " n"]):
-    """(cell ids in ascending order, the slots in that order): a stable sort by cell."""
-    slots = jnp.arange(cell_id.shape[0], dtype=jnp.int32)
-    return jax.lax.sort((cell_id, slots), num_keys=1)
+    """(cell ids in ascending order, the slots in that order): a stable sort by cell.
+
+    Sorts the one int64 key ``cell * n + slot`` (unique keys, so any sort is stable): 4x
+    faster than a two-operand sort carrying the slots (1.3 vs 5.0 ms at n = 40,000).
+    """
+    n = cell_id.shape[0]
+    key = jnp.sort(cell_id.astype(jnp.int64) * n + jnp.arange(n, dtype=jnp.int64))
+    return (key // n).astype(jnp.int32), (key % n).astype(jnp.int32)
 
 
 @jax.named_scope("neighbours")
@@ -175,14 +180,24 @@ def find_neighbors(
     # candidate positions per cell, computed once: not refetched per particle in the test below
     cell_pos = materialize(position[cell_cand])
     own = jnp.minimum(cell_id, n_cells - 1)  # inactive particles: masked below
-    cand, cand_ok = cell_cand[own], cell_ok[own]
+    # i itself is candidate 4m + (its rank in its own cell) of its own cell's row (block (0, 0)
+    # is the fifth): excluded by column, so the [N, 9m] candidate indices are never gathered
+    # (a cell over capacity misplaces it, but that run stops on CELL_OVERFLOW)
+    sorted_rank = jnp.zeros(n, jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+    self_col = 4 * m + sorted_rank - starts[own]
 
     d = displacement(config, position[:, None, :], cell_pos[own])
     r2 = jnp.sum(d * d, axis=-1)
-    self_index = jnp.arange(n, dtype=jnp.int32)[:, None]
-    within = cand_ok & (r2 < radius**2) & (cand != self_index) & active[:, None]
+    width = 9 * m
+    # into memory: fused into the compaction's reductions this test ran 4x slower
+    within = materialize(
+        cell_ok[own]
+        & (r2 < radius**2)
+        & (jnp.arange(width, dtype=jnp.int32)[None, :] != self_col[:, None])
+        & active[:, None]
+    )
     col, mask, n_within = _compact(within, config.max_neighbors)
-    index = jnp.where(mask, jnp.take_along_axis(cand, col, axis=1), n)
+    index = jnp.where(mask, cell_cand.reshape(-1)[own[:, None] * width + col], n)
     neighbor_overflow = jnp.max(n_within) > config.max_neighbors
 
     status = jnp.where(cell_overflow, Status.CELL_OVERFLOW, 0) | jnp.where(
@@ -216,15 +231,18 @@ def _compact(within: Bool[Array, "n w"], k: int):
     n, width = within.shape
     chunks = jnp.pad(within, ((0, 0), (0, -width % _CHUNK))).reshape(n, -1, _CHUNK)
     shift = jnp.arange(_CHUNK, dtype=jnp.int32)[None, None, :]
-    bits = jnp.sum(chunks.astype(jnp.int32) << shift, axis=2)
+    bits = jnp.sum(chunks.astype(jnp.int32) << shift, axis=2, dtype=jnp.int32)
+    n_chunks = bits.shape[1]
     count = jnp.asarray(_POPCOUNT)[bits]
     inclusive = jnp.cumsum(count, axis=1)
     offset = inclusive - count
     out = jnp.arange(k, dtype=jnp.int32)
     chunk = jnp.sum(offset[:, None, :] <= out[None, :, None], axis=2, dtype=jnp.int32) - 1
-    rank = out[None, :] - jnp.take_along_axis(offset, chunk, axis=1)
-    bit = jnp.asarray(_SELECT)[
-        jnp.take_along_axis(bits, chunk, axis=1), jnp.clip(rank, 0, _CHUNK - 1)
+    # flat 1-D gathers: take_along_axis would build [n, k, 2] index arrays first
+    flat = jnp.arange(n, dtype=jnp.int32)[:, None] * n_chunks + chunk
+    rank = out[None, :] - offset.reshape(-1)[flat]
+    bit = jnp.asarray(_SELECT).reshape(-1)[
+        bits.reshape(-1)[flat] * _CHUNK + jnp.clip(rank, 0, _CHUNK - 1)
     ]
     total = inclusive[:, -1]
     mask = out[None, :] < total[:, None]
