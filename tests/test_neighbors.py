@@ -99,6 +99,18 @@ def test_matches_brute_force(case):
     assert counts[active].min() >= 5 and counts[active].max() <= config.max_neighbors
 
 
+def test_coincident_particles_are_neighbours_not_their_own(case):
+    """Self is excluded by slot, not by distance: a particle on top of another keeps it."""
+    config, position, active, _ = case
+    position = position.copy()
+    i, j = np.flatnonzero(active)[:2]
+    position[j] = position[i]
+    got = _lists(find_neighbors(config, jnp.asarray(position), jnp.asarray(active)))
+    assert j in got[i] and i in got[j] and i not in got[i] and j not in got[j]
+    expected = _brute_force(config, position, active)
+    assert all(set(got[k]) == expected[k] for k in range(len(position)))
+
+
 def test_periodic_neighbours_cross_the_seam(case):
     config, position, active, nbrs = case
     got = _lists(nbrs)
