@@ -1,10 +1,11 @@
 """Fixed-capacity neighbour search with a cell list.
 
-Particles are binned into a uniform grid of cells with side >= the search radius; a stable
-sort of the cell id (carrying the particle index) groups each cell's particles contiguously.
-Each particle then reads up to ``cell_capacity`` candidates from each of its 3 x 3 neighbour
-cells (a gather, no scatter), keeps those within the search radius, and compacts them into
-``max_neighbors`` slots (``_compact``: bit chunks and lookup tables, no sort).
+Particles are binned into a uniform grid of cells with side >= the search radius; a sort of
+the key ``cell * n + slot`` groups each cell's particles contiguously. Each cell's row lists
+up to ``cell_capacity`` candidates from each of its 3 x 3 neighbour cells; each particle reads
+its own cell's row, keeps the candidates within the search radius (itself excluded by its
+column), and compacts them into ``max_neighbors`` slots (``_compact``: bit chunks and lookup
+tables, no sort).
 
 Conventions (the pitfalls users meet):
 * The result is an ``[N, K]`` index array. Padded slots hold the sentinel ``N`` (== capacity)
