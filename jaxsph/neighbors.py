@@ -158,7 +158,7 @@ def find_neighbors(
     # instead of 9 scattered gathers per particle (1.2-1.6x faster at N = 40,000)
     gx, gy = jnp.divmod(jnp.arange(n_cells, dtype=jnp.int32), ny)
     slot = jnp.arange(m, dtype=jnp.int32)
-    candidates, valid = [], []
+    candidates, valid, cand_pos = [], [], []
     for ox, oy in itertools.product((-1, 0, 1), repeat=2):
         cx, cy = gx + ox, gy + oy
         ok = jnp.ones(n_cells, dtype=bool)
@@ -173,13 +173,16 @@ def find_neighbors(
         c = jnp.where(ok, jnp.clip(cx, 0, nx - 1) * ny + jnp.clip(cy, 0, ny - 1), 0)
         start, count = starts[c], counts[c]
         candidates.append(order[jnp.minimum(start[:, None] + slot[None, :], n - 1)])
+        cand_pos.append(position[candidates[-1]])
         valid.append(ok[:, None] & (slot[None, :] < count[:, None]))
     # No cell is visited twice: periodic axes have >= 3 cells (Config checks it) and
     # out-of-range cells on bounded axes are masked.
     cell_cand = jnp.concatenate(candidates, axis=1)  # [cells, 9m]
     cell_ok = jnp.concatenate(valid, axis=1)
-    # candidate positions per cell, computed once: not refetched per particle in the test below
-    cell_pos = materialize(position[cell_cand])
+    # candidate positions per cell, computed once (XLA does not fuse a concatenate into its
+    # consumer): not refetched per particle in the test below. 0.92x the time of
+    # materialize's zeros + scatter at N = 40,000
+    cell_pos = jnp.concatenate(cand_pos, axis=1)
     own = jnp.minimum(cell_id, n_cells - 1)  # inactive particles: masked below
     # i itself is candidate 4m + (its rank in its own cell) of its own cell's row (block (0, 0)
     # is the fifth): excluded by column, so the [N, 9m] candidate indices are never gathered
