@@ -245,3 +245,42 @@ class ChannelBuffers:
             shape = jnp.ones_like(y)
         ux = speed * self.ramp(t) * shape
         return jnp.stack([ux, jnp.zeros_like(ux)], axis=-1)
+
+
+@dataclasses.dataclass(frozen=True)
+class RotationPulse:
+    """A transient rigid rotation of one solid about ``center``: its wall particles move with
+    ``Omega(t) z x (x - center)``, ``Omega(t) = (surface_speed / radius) sin(pi (t - start) /
+    duration)`` for ``start <= t <= start + duration`` and 0 otherwise (the geometry does not
+    change: a rotating circle is the same circle).
+
+    Breaks the symmetry of a steady wake so that vortex shedding starts without waiting for
+    round-off to grow (a cylinder at Re 60, D/dx 10, still had a growing lift amplitude at
+    t = 95 D/U without it). Standard practice in cylinder CFD; the shedding that follows is
+    that of the unperturbed flow (checked in the README, "Triggering the shedding").
+
+    Attributes:
+        solid: index into ``Config.solids`` of the rotating body.
+        center, radius: rotation axis and the radius at which ``surface_speed`` is reached.
+        surface_speed: peak tangential speed at ``radius`` (positive: counter-clockwise).
+        start, duration: the pulse's time window.
+    """
+
+    solid: int
+    center: tuple[float, float]
+    radius: float
+    surface_speed: float
+    start: float
+    duration: float
+
+    def rate(self, t: Array) -> Array:
+        """Omega(t), the angular velocity at time t."""
+        phase = (t - self.start) / self.duration
+        inside = (phase >= 0) & (phase <= 1)
+        return jnp.where(inside, self.surface_speed / self.radius * jnp.sin(jnp.pi * phase), 0.0)
+
+    def velocity(self, x: Float[Array, "n 2"], t: Array) -> Float[Array, "n 2"]:
+        """Rigid-rotation velocity Omega(t) z x (x - center) at positions x."""
+        omega = self.rate(t)
+        rx, ry = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
+        return jnp.stack([-omega * ry, omega * rx], axis=-1)

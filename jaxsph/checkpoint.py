@@ -168,6 +168,7 @@ def find_checkpoint(
     params: dict,
     chunk_length: int,
     n_steps: int,
+    defaults: dict | None = None,
 ) -> Checkpoint | None:
     """The newest intact checkpoint in ``directory``, checked against the run to continue.
 
@@ -179,6 +180,8 @@ def find_checkpoint(
         directory: the run's ``checkpoints`` folder.
         scene, params: name and resolved parameters (``Scene.values``) of the run to continue.
         chunk_length, n_steps: the run's chunk plan.
+        defaults: the scene's parameter defaults. A parameter the checkpoint does not record
+            (one added to the scene after it was written) matches at its default value.
 
     Raises:
         ParameterError: if the newest intact checkpoint belongs to another scene, other
@@ -190,7 +193,7 @@ def find_checkpoint(
         except CheckpointError as e:
             warnings.warn(f"{e}; skipping it", CheckpointWarning, stacklevel=2)
             continue
-        _check_matches(path, checkpoint, scene, params, chunk_length, n_steps)
+        _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defaults or {})
         return checkpoint
     warnings.warn(
         f"no usable checkpoint in {os.fspath(directory)!r}; starting from step 0",
@@ -200,13 +203,17 @@ def find_checkpoint(
     return None
 
 
-def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps) -> None:
+def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defaults) -> None:
     if checkpoint.scene != scene:
         raise ParameterError(
             f"checkpoint {os.fspath(path)!r} is of scene '{checkpoint.scene}', not '{scene}'"
         )
     current = json.loads(json.dumps(_jsonable(params)))
-    keys = current.keys() | checkpoint.params.keys()
+    defaults = json.loads(json.dumps(_jsonable(defaults)))
+    added = {k for k in current.keys() - checkpoint.params.keys() if k in defaults}
+    keys = (current.keys() | checkpoint.params.keys()) - {
+        k for k in added if current[k] == defaults[k]
+    }
     differ = sorted(k for k in keys if current.get(k) != checkpoint.params.get(k))
     if differ:
         changes = ", ".join(

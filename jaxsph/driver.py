@@ -35,7 +35,7 @@ from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
 from jaxsph.integrate import StepDiagnostics, rollout
 from jaxsph.neighbors import cell_coordinates, sort_by_cell
 from jaxsph.progress import ProgressBar
-from jaxsph.scenes import Scene
+from jaxsph.scenes import SCENES, Scene
 from jaxsph.state import Config, Kind, State, Status, describe_status
 
 DEFAULT_CHUNKS = 20
@@ -100,6 +100,12 @@ def chunk_plan(n_steps: int, snapshots: int) -> tuple[int, int, int]:
     return n_chunks, length, every
 
 
+def scene_defaults(name: str) -> dict:
+    """Parameter defaults of the registered scene ``name`` ({} for a scene built by hand)."""
+    spec = SCENES.get(name)
+    return {} if spec is None else {p.name: p.default for p in spec.parameters}
+
+
 def checkpoint_due(chunk: int, length: int, every: int) -> bool:
     """Whether chunk ``chunk`` (steps ``chunk * length`` to ``(chunk + 1) * length``) ends at or
     past a multiple of ``every`` steps that the previous chunk end had not reached."""
@@ -153,6 +159,7 @@ def simulate(
             params=scene.values,
             chunk_length=length,
             n_steps=scene.n_steps,
+            defaults=scene_defaults(scene.name),
         )
     t0 = time.perf_counter()
     compiled = _compiled_chunk(scene, length, scene.state)

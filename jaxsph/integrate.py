@@ -196,6 +196,9 @@ def make_step(config: Config):
         dt = params.dt
         if buffers is not None:
             state = eqx.tree_at(lambda s: s.velocity, state, buffer_velocity(config, state, params))
+        if config.rotation_pulse is not None:
+            velocity = pulse_velocity(config, state, state.time + 0.5 * dt)
+            state = eqx.tree_at(lambda s: s.velocity, state, velocity)
         # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
         x_half = jnp.where(
             moving[:, None], state.position + 0.5 * dt * state.velocity, state.position
@@ -350,6 +353,16 @@ def free_slip_walls(config: Config, state: State, pairs):
         own = state.is_wall & (owner == k) & has_fluid
         velocity = jnp.where(own[:, None], u_wall, velocity)
     return velocity
+
+
+@jax.named_scope("boundaries")
+def pulse_velocity(config: Config, state: State, t):
+    """Velocities with the wall particles of ``config.rotation_pulse``'s solid in its rigid
+    rotation at time t (the mid-step time; zero outside the pulse)."""
+    pulse = config.rotation_pulse
+    sdfs = [solid.sdf(state.position) for solid in config.solids]
+    own = state.is_wall & (boundaries.solid_owner(config.solids, sdfs) == pulse.solid)
+    return jnp.where(own[:, None], pulse.velocity(state.position, t), state.velocity)
 
 
 @jax.named_scope("boundaries")

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from jaxsph.boundaries import AbstractSolid, ChannelBuffers
+from jaxsph.boundaries import AbstractSolid, ChannelBuffers, RotationPulse
 from jaxsph.diagnostics import LineProbe
 from jaxsph.kernels import AbstractKernel, WendlandC2
 
@@ -113,6 +113,8 @@ class Config:
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
         wake_probe: line along which each step records the velocity sums of the time-averaged
             profile (``diagnostics.LineProbe``; the cylinder's centreline), or None.
+        rotation_pulse: a transient rotation of one solid's wall particles
+            (``boundaries.RotationPulse``; triggers vortex shedding), or None.
         cg_tol: relative residual tolerance of the PPE solve.
         cg_maxiter: iteration budget of the PPE solve.
         preconditioner: of the PPE's CG: "jacobi" or "multigrid" (one aggregation V-cycle
@@ -142,6 +144,7 @@ class Config:
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
     wake_probe: LineProbe | None = None
+    rotation_pulse: RotationPulse | None = None
     cg_tol: float = 1e-6
     cg_maxiter: int = 1000
     preconditioner: str = "jacobi"
@@ -180,6 +183,19 @@ class Config:
                 "force_solid",
                 f"an index into solids (0..{len(self.solids) - 1})",
                 self.force_solid,
+            )
+        if self.rotation_pulse is not None:
+            _check(
+                0 <= self.rotation_pulse.solid < len(self.solids),
+                "rotation_pulse.solid",
+                f"an index into solids (0..{len(self.solids) - 1})",
+                self.rotation_pulse.solid,
+            )
+            _check(
+                self.rotation_pulse.duration > 0,
+                "kick_duration",
+                "> 0",
+                self.rotation_pulse.duration,
             )
         _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)

@@ -338,3 +338,24 @@ def test_resume_with_other_parameters_or_folder_is_refused(interrupted, tmp_path
         find_checkpoint(
             out_dir / "checkpoints", scene="poiseuille", params={}, chunk_length=25, n_steps=493
         )
+
+
+def test_a_parameter_added_since_the_checkpoint_matches_only_at_its_default(scene, interrupted):
+    """A checkpoint written before the scene had a parameter resumes while that parameter is
+    at its default (the run it continues had the same physics); any other value is refused."""
+    _, length, _ = driver.chunk_plan(scene.n_steps, scene.values.get("snapshots", 0))
+    plan = {"chunk_length": length, "n_steps": scene.n_steps}
+    folder = interrupted / "checkpoints"
+    newer = {**scene.values, "new_option": 1.5}
+    found = find_checkpoint(folder, scene=TGV, params=newer, defaults={"new_option": 1.5}, **plan)
+    assert found is not None and found.step > 0
+    with pytest.raises(ParameterError, match="new_option = None there, 2.0 here"):
+        find_checkpoint(
+            folder,
+            scene=TGV,
+            params={**newer, "new_option": 2.0},
+            defaults={"new_option": 1.5},
+            **plan,
+        )
+    with pytest.raises(ParameterError, match="new_option = None there, 1.5 here"):
+        find_checkpoint(folder, scene=TGV, params=newer, **plan)  # no defaults: a difference

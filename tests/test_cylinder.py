@@ -149,6 +149,48 @@ def test_buffer_transitions_recycle_each_free_slot_once():
     assert int(buffer_transitions(buffers, crowded, params).status) & Status.CAPACITY_OVERFLOW
 
 
+def test_rotation_pulse_spins_the_wall_rigidly_and_lifts_the_cylinder_by_magnus(
+    small, small_rollout
+):
+    """kick = 1 over t = 0.5-1.5: the cylinder's wall particles turn rigidly (tangential,
+    |u| = Omega r, Omega = kick / R at mid-pulse), nothing else is touched; a counter-clockwise
+    spin in flow along +x lifts the body downwards (Magnus: the flow above is slowed), where
+    the symmetric run has no lift; after the pulse the wall is at rest again."""
+    kicked = scenes.build(
+        "cylinder", {**SMALL, "t_end": 3.0, "ramp_time": 0.5, "kick": 1.0, "kick_duration": 1.0}
+    )
+    pulse = kicked.config.rotation_pulse
+    state = small_rollout[0]
+    u = integrate.pulse_velocity(kicked.config, state, jnp.asarray(1.0))
+    rel = np.asarray(state.position) - np.asarray(pulse.center)
+    r = np.linalg.norm(rel, axis=1)
+    body = np.asarray(state.kind == Kind.WALL) & (r < pulse.radius)
+    u_body = np.asarray(u)[body]
+    np.testing.assert_allclose(np.sum(u_body * rel[body], axis=1), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(u_body, axis=1), r[body] / pulse.radius, rtol=1e-12)
+    assert np.array_equal(np.asarray(u)[~body], np.asarray(state.velocity)[~body])
+    assert np.all(
+        np.asarray(integrate.pulse_velocity(kicked.config, state, jnp.asarray(1.6)))[body] == 0
+    )
+
+    n = round(1.5 / float(kicked.params.dt))
+    final, diags, _ = run_steps(kicked, kicked.params, n)
+    assert int(final.status) == 0
+    t = np.asarray(diags.time)
+    during = (t > 0.75) & (t < 1.5)
+    lift = np.asarray(diags.force_pressure)[:, 1] + np.asarray(diags.force_viscous)[:, 1]
+    plain = (
+        np.asarray(small_rollout[1].force_pressure)[:n, 1]
+        + np.asarray(small_rollout[1].force_viscous)[:n, 1]
+    )
+    print(
+        f"mean lift over the pulse: kicked {lift[during].mean():.4f},"
+        f" plain {plain[during].mean():.4f}"
+    )
+    assert lift[during].mean() < -10 * abs(plain[during].mean())
+    assert lift[during].mean() < 0
+
+
 def test_low_reynolds_flow_is_steady_and_symmetric():
     scene = scenes.build("cylinder", {**SMALL, "t_end": 6.0, "ramp_time": 1.0})
     m = driver.simulate(scene).summary["metrics"]

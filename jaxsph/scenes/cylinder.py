@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import diagnostics
-from jaxsph.boundaries import ChannelBuffers, Disk, SlabWalls
+from jaxsph.boundaries import ChannelBuffers, Disk, RotationPulse, SlabWalls
 from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
 from jaxsph.scenes._spec import (
     Parameter,
@@ -98,6 +98,24 @@ def parameters() -> tuple[Parameter, ...]:
         ),
         Parameter(
             "force_filter", 1.0, "running-mean width applied to Cd, Cl [D/U]", float, 0.0, 100.0
+        ),
+        Parameter(
+            "kick",
+            0.0,
+            "peak surface speed of a rotation pulse of the cylinder after the ramp that "
+            "triggers shedding [U] (0: none)",
+            float,
+            -10.0,
+            10.0,
+        ),
+        Parameter(
+            "kick_duration",
+            2.0,
+            "length of the rotation pulse [D/U]",
+            float,
+            0.0,
+            100.0,
+            low_open=True,
         ),
     )
 
@@ -174,6 +192,18 @@ def build(values: dict) -> Scene:
         solids=tuple(solids),
         buffers=buffers,
         force_solid=0,
+        rotation_pulse=(
+            RotationPulse(
+                solid=0,
+                center=center,
+                radius=radius,
+                surface_speed=values["kick"],
+                start=values["ramp_time"],
+                duration=values["kick_duration"],
+            )
+            if values["kick"] != 0
+            else None
+        ),
         wake_probe=diagnostics.LineProbe(
             x_start=center[0] + radius,
             y=yc,
