@@ -5,7 +5,8 @@
 # A 2 D/U timing run first measures the seconds per step; each later stage runs only if its
 # projected time fits what is left of BUDGET_S, so a stage is never killed half-way (a killed
 # run returns nothing). Results land flat in $OUT (at most 8 files come back from the device):
-# device.txt, log.txt, re150.json, re40.json, re100.json, bench.json, bench.md.
+# device.txt, log.txt, re150.json, re60.json, re80.json, bench.json, bench.md (Re 100 runs on the
+# CPU).
 #
 #   bash experiments/device_session.sh               # on the device, from the repository root
 #   DRY=1 OUT=/tmp/dry bash experiments/device_session.sh   # CPU rehearsal: D/dx 4, t/10, bench 2,500
@@ -20,7 +21,7 @@ exec > >(tee -a "$OUT/log.txt") 2>&1
 
 if [[ ${DRY:-0} == 1 ]]; then RES=4 SCALE=10 BENCH_N=2500; else RES=20 SCALE=1 BENCH_N="40000 160000"; fi
 CHANNEL=(--set resolution=$RES --set upstream=10 --set downstream=12 --set width=20
-         --set snapshots=0)
+         --set snapshots=0 --set kick=1)
 
 left() { echo $((BUDGET_S - ($(date +%s) - START))); }
 
@@ -60,9 +61,11 @@ seconds_per_unit_time=$(python3 -c "import json; s = json.load(open('$WORK/timin
 print(s['run_time_s'] / s['t_end'])")
 echo "timing: ${seconds_per_unit_time} s per D/U"
 
-cylinder 150 100 40 re150   # St: -4.3 % at D/dx 10 (Williamson 0.1834)
-cylinder 40 40 10 re40      # L/D: 2.47 at D/dx 10 (band 2.13-2.35)
-cylinder 100 100 40 re100   # St: -1.3 % at D/dx 10
+# shedding triggered by the rotation pulse (README "Triggering the shedding"): t_end 60, the
+# last 30 D/U averaged, instead of 100 and 40 (Re 40 at D/dx 20 is done on the CPU)
+cylinder 150 60 30 re150    # St: -4.3 % at D/dx 10 (Williamson 0.1834)
+cylinder 60 60 30 re60      # St: +2.6 % at D/dx 10 (Williamson 0.1358)
+cylinder 80 60 30 re80      # St: -0.3 % at D/dx 10 (Williamson 0.1528)
 
 if (( $(left) > 90 )); then
   timeout $(($(left) - 10)) python3 -m jaxsph bench --n $BENCH_N \
