@@ -6,7 +6,9 @@ from the inflow and ``center_offset`` above the channel's centreline. An inflow 
 x = 0 and an outflow buffer after the end recycle particle slots (``boundaries.ChannelBuffers``).
 The cylinder is one kernel support of wall particles cut from the same lattice, inside the
 exact circle (its signed distance gives the proper no-slip extrapolation). Channel sides are
-free-slip walls, no-slip walls or periodic.
+free-slip walls, no-slip walls or periodic. ``kick`` turns the cylinder for ``kick_duration``
+after the inflow ramp (``boundaries.RotationPulse``), so that shedding starts at once instead of
+growing from round-off.
 
 Metrics: drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass filtered by a running
 mean of width ``force_filter``), their pressure and viscous parts, Strouhal number of the
