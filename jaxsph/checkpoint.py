@@ -210,10 +210,12 @@ def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defau
         )
     current = json.loads(json.dumps(_jsonable(params)))
     defaults = json.loads(json.dumps(_jsonable(defaults)))
-    added = {k for k in current.keys() - checkpoint.params.keys() if k in defaults}
-    keys = (current.keys() | checkpoint.params.keys()) - {
-        k for k in added if current[k] == defaults[k]
+    added_at_default = {
+        k
+        for k in current.keys() - checkpoint.params.keys()
+        if k in defaults and current[k] == defaults[k]
     }
+    keys = (current.keys() | checkpoint.params.keys()) - added_at_default
     differ = sorted(k for k in keys if current.get(k) != checkpoint.params.get(k))
     if differ:
         changes = ", ".join(

@@ -100,12 +100,6 @@ def chunk_plan(n_steps: int, snapshots: int) -> tuple[int, int, int]:
     return n_chunks, length, every
 
 
-def scene_defaults(name: str) -> dict:
-    """Parameter defaults of the registered scene ``name`` ({} for a scene built by hand)."""
-    spec = SCENES.get(name)
-    return {} if spec is None else {p.name: p.default for p in spec.parameters}
-
-
 def checkpoint_due(chunk: int, length: int, every: int) -> bool:
     """Whether chunk ``chunk`` (steps ``chunk * length`` to ``(chunk + 1) * length``) ends at or
     past a multiple of ``every`` steps that the previous chunk end had not reached."""
@@ -159,7 +153,8 @@ def simulate(
             params=scene.values,
             chunk_length=length,
             n_steps=scene.n_steps,
-            defaults=scene_defaults(scene.name),
+            # {} for a scene built by hand, not registered
+            defaults=SCENES[scene.name].defaults if scene.name in SCENES else {},
         )
     t0 = time.perf_counter()
     compiled = _compiled_chunk(scene, length, scene.state)

@@ -193,7 +193,7 @@ class Config:
             )
             _check(
                 self.rotation_pulse.duration > 0,
-                "kick_duration",
+                "rotation_pulse.duration",
                 "> 0",
                 self.rotation_pulse.duration,
             )

@@ -265,11 +265,16 @@ class SceneSpec:
     parameters: tuple[Parameter, ...]
     build: Callable[[dict], Scene]
 
+    @property
+    def defaults(self) -> dict:
+        """Each parameter's default value, by name."""
+        return {p.name: p.default for p in self.parameters}
+
     def resolve(self, overrides: dict | None = None) -> dict:
         """Defaults, then the preset's values (``overrides["preset"]``, default "balanced"),
         then the validated ``overrides``; unknown names are errors."""
         by_name = {p.name: p for p in self.parameters}
-        values = {p.name: p.default for p in self.parameters}
+        values = self.defaults
         overrides = dict(overrides or {})
         preset = str(overrides.pop("preset", "balanced")).strip()
         if preset not in PRESETS:
