@@ -8,8 +8,9 @@ the driver needs to go on as if it had never stopped:
   with its exact dtype;
 * ``history/<key>``: the per-step time series recorded so far;
 * the root attribute ``meta``: JSON with the scene name, its resolved parameters, the number
-  of chunks done, the chunk length, the step count of the whole run and the snapshots written
-  so far (paths relative to DIR, time, particle count);
+  of chunks done, the chunk length, the step count of the whole run, the snapshots written
+  so far (paths relative to DIR, time, particle count) and the automatic capacities the
+  driver raised so far;
 * the root attribute ``sha256``: the SHA-256 of the datasets (name, dtype, shape, bytes, in
   name order) and of ``meta``.
 
@@ -65,6 +66,8 @@ class Checkpoint:
         history: per-step series of the steps done so far.
         snapshots: ``(path relative to the run folder, time, particle count)`` of each snapshot
             written so far.
+        capacity_raises: the automatic capacities the driver raised so far, in order
+            (``{"parameter", "from", "to", "step", "time"}``); a resumed run starts with them.
     """
 
     scene: str
@@ -75,6 +78,7 @@ class Checkpoint:
     state: State
     history: dict[str, np.ndarray]
     snapshots: tuple[tuple[str, float, int], ...]
+    capacity_raises: tuple[dict, ...] = ()
 
     @property
     def step(self) -> int:
@@ -106,6 +110,7 @@ def write_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Pa
                 "chunk_length": checkpoint.chunk_length,
                 "n_steps": checkpoint.n_steps,
                 "snapshots": checkpoint.snapshots,
+                "capacity_raises": checkpoint.capacity_raises,
             }
         ),
         sort_keys=True,
@@ -158,6 +163,7 @@ def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
         state=State(**{key: jnp.asarray(value) for key, value in state.items()}),
         history=history,
         snapshots=tuple((str(p), float(t), int(n)) for p, t, n in info["snapshots"]),
+        capacity_raises=tuple(info.get("capacity_raises", ())),
     )
 
 

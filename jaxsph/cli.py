@@ -57,7 +57,7 @@ def cmd_scenes(args) -> int:
 
 def cmd_run(args) -> int:
     from jaxsph.checkpoint import CheckpointWarning
-    from jaxsph.driver import SimulationError, simulate
+    from jaxsph.driver import CapacityWarning, SimulationError, simulate
 
     every = args.checkpoint_every
     if not (every.isascii() and every.isdigit()):
@@ -71,8 +71,10 @@ def cmd_run(args) -> int:
     out = args.resume or args.out or f"runs/{args.scene}"
     try:
         with warnings.catch_warnings():
-            # checkpoint warnings (a corrupt file skipped on resume) are one line on stderr
+            # checkpoint warnings (a corrupt file skipped on resume) and capacity raises are
+            # one line each on stderr
             warnings.simplefilter("always", CheckpointWarning)
+            warnings.simplefilter("always", CapacityWarning)
             warnings.showwarning = lambda message, *_: print(
                 f"jaxsph: warning: {message}", file=sys.stderr
             )

@@ -17,6 +17,12 @@ steps (chunks are the unit of work, so N is rounded up to a chunk end) and at th
 run. ``resume=True`` continues from the newest intact checkpoint: the chunk plan depends only
 on the scene's parameters, so the resumed run takes the same compiled chunks from the same
 states as an uninterrupted one and ends bit-identical to it, history and snapshots included.
+
+Capacities left automatic (``max_neighbors`` and ``cell_capacity`` 0) grow instead of stopping
+the run: a chunk that overflows one is rerun from its first state with room for the failing
+state's fullest neighbourhood or cell plus a margin (``raised_capacities``), announced with a
+``CapacityWarning`` and recorded in the summary and the checkpoints. So the automatic sizes
+can be tight: every [N, K] pair array shrinks with K, and the step's cost with it.
 """
 
 from __future__ import annotations
@@ -25,6 +31,7 @@ import dataclasses
 import math
 import pathlib
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -33,13 +40,17 @@ import numpy as np
 from jaxsph import boundaries, io
 from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
 from jaxsph.integrate import StepDiagnostics, rollout
-from jaxsph.neighbors import cell_coordinates, sort_by_cell
+from jaxsph.neighbors import cell_coordinates, find_neighbors, sort_by_cell
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import SCENES, Scene
 from jaxsph.state import Config, Kind, State, Status, describe_status
 
 DEFAULT_CHUNKS = 20
 SNAPSHOT_FIELDS = ("position", "velocity", "pressure", "density", "kind")
+
+
+class CapacityWarning(UserWarning):
+    """An automatic capacity (``max_neighbors``, ``cell_capacity``) was raised during a run."""
 
 
 class SimulationError(RuntimeError):
@@ -156,6 +167,9 @@ def simulate(
             # {} for a scene built by hand, not registered
             defaults=SCENES[scene.name].defaults if scene.name in SCENES else {},
         )
+    raises = [] if start is None else list(start.capacity_raises)
+    for raised in raises:
+        scene = with_capacity(scene, raised["parameter"], raised["to"])
     t0 = time.perf_counter()
     compiled = _compiled_chunk(scene, length, scene.state)
     compile_s = time.perf_counter() - t0
@@ -174,7 +188,30 @@ def simulate(
     stop = jnp.asarray(scene.n_steps, dtype=jnp.int32)
     run_start = time.perf_counter()
     for chunk in range(first_chunk, n_chunks):
-        state, diags, taken = compiled(state, scene.params, stop)
+        first = state
+        state, diags, taken = compiled(first, scene.params, stop)
+        while needed := raised_capacities(scene, state):
+            for name, new in needed:
+                message = (
+                    f"raised {name} from {getattr(scene.config, name)} to {new} at step "
+                    f"{int(state.step)} (t = {float(state.time):.6g}) and reran the chunk from "
+                    f"step {int(first.step)}; --set {name}={new} starts there"
+                )
+                warnings.warn(message, CapacityWarning, stacklevel=2)
+                raises.append(
+                    {
+                        "parameter": name,
+                        "from": getattr(scene.config, name),
+                        "to": new,
+                        "step": int(state.step),
+                        "time": float(state.time),
+                    }
+                )
+                scene = with_capacity(scene, name, new)
+            t0 = time.perf_counter()
+            compiled = _compiled_chunk(scene, length, first)
+            compile_s += time.perf_counter() - t0
+            state, diags, taken = compiled(first, scene.params, stop)
         taken = np.asarray(taken)
         records.append({k: v[taken] for k, v in history_dict(diags).items()})
         status = int(state.status)
@@ -199,6 +236,7 @@ def simulate(
                 state=state,
                 history=_concatenate(records),
                 snapshots=tuple((p.relative_to(out).as_posix(), t, n) for p, t, n in snapshots),
+                capacity_raises=tuple(raises),
             )
             write_checkpoint(out / "checkpoints", checkpoint)
     bar.close()
@@ -214,6 +252,9 @@ def simulate(
         "particles": int(np.sum(np.asarray(scene.state.kind) != Kind.INACTIVE)),
         "fluid_particles": int(np.sum(np.asarray(scene.state.kind) == Kind.FLUID)),
         "capacity": scene.config.capacity,
+        "max_neighbors": scene.config.max_neighbors,
+        "cell_capacity": scene.config.cell_capacity,
+        "capacity_raises": raises,
         "steps": int(state.step),
         "dt": float(scene.params.dt),
         "dt_limits": scene.dt_limits,
@@ -242,6 +283,51 @@ def simulate(
     if status and throw:
         raise SimulationError(message, result)
     return result
+
+
+def with_capacity(scene: Scene, name: str, value: int) -> Scene:
+    """``scene`` with the static capacity ``name`` (max_neighbors, cell_capacity) set to
+    ``value``; its parameters keep recording the user's choice (0: automatic)."""
+    return dataclasses.replace(scene, config=dataclasses.replace(scene.config, **{name: value}))
+
+
+def raised_capacities(scene: Scene, state: State) -> list[tuple[str, int]]:
+    """(name, new value) of each automatic capacity that ``state``, stopped on a neighbour or
+    cell overflow, needs raised: ``max_neighbors`` to 1.15x the state's largest neighbour
+    count, ``cell_capacity`` to 1.25x its fullest cell (multiples of 4 and of 1, at most 512).
+    Other failures of the same step are ignored: with incomplete neighbour lists they may be
+    its consequences (a CG solve that fails on them), and the rerun shows the real ones.
+
+    The counts come from ``find_neighbors`` with doubled capacities (doubled again while those
+    overflow too). Empty when the run must stop instead: no overflow, or an overflowing
+    capacity that the user set (nonzero parameter) or that is already 512.
+    """
+    status = int(state.status)
+    config, limit = scene.config, 512
+    bits = {"max_neighbors": Status.NEIGHBOR_OVERFLOW, "cell_capacity": Status.CELL_OVERFLOW}
+    wanted = [name for name, bit in bits.items() if status & bit]
+    user_set = [name for name in wanted if scene.values.get(name)]
+    if not wanted or user_set or any(getattr(config, name) >= limit for name in wanted):
+        return []
+    roomy = config
+    while True:
+        roomy = dataclasses.replace(
+            roomy,
+            max_neighbors=min(limit, 2 * roomy.max_neighbors),
+            cell_capacity=min(limit, 2 * roomy.cell_capacity),
+        )
+        neighbors = find_neighbors(roomy, state.position, state.active)
+        if not int(neighbors.status) or roomy.max_neighbors == roomy.cell_capacity == limit:
+            break
+    active = np.asarray(state.active)
+    largest = int(np.asarray(neighbors.mask).sum(axis=1).max())
+    fullest = int(np.bincount(np.asarray(neighbors.cell)[active]).max())
+    target = {
+        "max_neighbors": 4 * math.ceil(1.15 * largest / 4),
+        "cell_capacity": math.ceil(1.25 * fullest),
+    }
+    least = {"max_neighbors": config.max_neighbors + 4, "cell_capacity": config.cell_capacity + 1}
+    return [(name, min(limit, max(target[name], least[name]))) for name in wanted]
 
 
 def status_message(scene: Scene, state: State, history: dict[str, np.ndarray]) -> str:

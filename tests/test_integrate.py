@@ -1,6 +1,7 @@
 """The ISPH step and rollout: physics on short runs, gradients, transforms, failure paths."""
 
 import logging
+import warnings
 
 import equinox as eqx
 import jax
@@ -123,6 +124,41 @@ def test_simulation_error_keeps_output(tmp_path):
     assert "max_neighbors" in summary
     history = io.read_history(tmp_path / "history.h5")
     assert history["status"][-1] & Status.NEIGHBOR_OVERFLOW
+
+
+def test_automatic_capacities_grow_instead_of_stopping_and_resume_with_them(tmp_path):
+    """A run whose automatic capacities are too small (8 neighbour and 4 cell slots here, the
+    parameters left at 0) raises them, reruns the chunk, and ends exactly as a run built with
+    the raised values; its checkpoints carry them, so a resumed run raises nothing again."""
+    values = {"nx": 12, "t_end": 0.5}
+    right = scenes.build("taylor-green", values)
+    tight = driver.with_capacity(right, "max_neighbors", 8)
+    tight = driver.with_capacity(tight, "cell_capacity", 4)
+    with pytest.warns(driver.CapacityWarning) as warned:
+        result = driver.simulate(tight, out_dir=tmp_path, checkpoint_every=5)
+    messages = sorted(str(w.message) for w in warned)
+    assert len(messages) == 2
+    assert messages[0].startswith("raised cell_capacity from 4 to")
+    assert messages[1].startswith("raised max_neighbors from 8 to")
+    summary = result.summary
+    raised = {r["parameter"]: r["to"] for r in summary["capacity_raises"]}
+    print("capacity raises:", summary["capacity_raises"])
+    assert summary["status"] == "ok" and len(result.history["time"]) == right.n_steps
+    # a lattice particle has 20 neighbours and a cell (side 3 dx) holds 9 of them
+    assert raised["max_neighbors"] >= 20 and raised["cell_capacity"] >= 9
+    assert summary["max_neighbors"] == result.scene.config.max_neighbors == raised["max_neighbors"]
+    assert summary["cell_capacity"] == raised["cell_capacity"]
+    sized = driver.simulate(scenes.build("taylor-green", {**values, **raised}))
+    np.testing.assert_array_equal(result.final.position, sized.final.position)
+
+    newest = sorted((tmp_path / "checkpoints").iterdir())[-1]
+    newest.unlink()  # resume from the one before
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", driver.CapacityWarning)
+        resumed = driver.simulate(tight, out_dir=tmp_path, checkpoint_every=5, resume=True)
+    assert 0 < resumed.resumed_from_step < right.n_steps
+    assert resumed.summary["capacity_raises"] == summary["capacity_raises"]
+    np.testing.assert_array_equal(resumed.final.position, result.final.position)
 
 
 def test_density_error_threshold_stops_with_the_offending_particle():

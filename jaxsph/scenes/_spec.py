@@ -199,7 +199,8 @@ def numerics_parameters(
         Parameter(
             "max_neighbors",
             0,
-            "neighbour slots per particle (0 = 1.5 pi (support/dx)^2: 32 for the defaults)",
+            "neighbour slots per particle (0 = automatic: 1.3 pi (support/dx)^2, 28 for the "
+            "defaults, raised during a run where a particle has more)",
             int,
             0,
             512,
@@ -207,7 +208,8 @@ def numerics_parameters(
         Parameter(
             "cell_capacity",
             0,
-            "particle slots per cell list cell (0 = 1.75 (support/dx)^2: 12 for the defaults)",
+            "particle slots per cell list cell (0 = automatic: 1.75 (support/dx)^2, 12 for the "
+            "defaults, raised during a run where a cell holds more)",
             int,
             0,
             512,
@@ -357,9 +359,14 @@ def support_radius(values: dict, dx: float) -> float:
 
 
 def auto_max_neighbors(support_over_dx: float) -> int:
-    """Neighbour slots: 1.5x the pi (support/dx)^2 particles of a full support disc, rounded
-    up to a multiple of 4 (32 for Wendland C2 at h/dx 1.3, 72 for the quintic spline)."""
-    return 4 * math.ceil(1.5 * math.pi * support_over_dx**2 / 4 - 1e-9)
+    """Neighbour slots: 1.3x the pi (support/dx)^2 particles of a full support disc, rounded
+    up to a multiple of 4 (28 for Wendland C2 at h/dx 1.3, 64 for the quintic spline).
+
+    At h/dx 1.3 a lattice particle has 20 neighbours; the most seen in runs is 25 (TGV nx 200
+    to t = 1, the D/dx 20 cylinder). Tight pays: every [N, K] array shrinks with K (TGV
+    N = 40,000: 131, 107, 83 ms per step at K = 32, 28, 24). Where a run needs more, the
+    driver raises it (``driver.raised_capacities``)."""
+    return 4 * math.ceil(1.3 * math.pi * support_over_dx**2 / 4 - 1e-9)
 
 
 def auto_cell_capacity(support_over_dx: float) -> int:
