@@ -1,14 +1,15 @@
 """Lift and drag per time window of a finished cylinder run: is the shedding saturated, is a
 weak wake oscillation growing or decaying? (issue #3)
 
-Reads ``history.h5`` of a run folder, filters the forces as the run's metrics do
-(``cylinder.force_coefficients``, 1 D/U running mean) and prints, per window counted back
-from the end, the mean and amplitude ((max - min) / 2) of Cl, its rms, the Strouhal number of
-the window's lift (``diagnostics.strouhal_number``: does St still drift while the amplitude
-grows?), the mean Cd, and the shedding mode's envelope A and growth rate d ln A / dt
-(``diagnostics.lift_envelope`` around the St of the record's second half, the saturated
-shedding of a run long enough to show its growth; a least-squares slope of ln A over the
-window; unreliable in the first and last window, where the envelope's mirror image joins).
+Reads ``history.h5`` of a run folder (or of a sweep member, ``OUT/members/NNN``), filters the
+forces as the run's metrics do (``cylinder.force_coefficients``, 1 D/U running mean) and
+prints, per window counted back from the end, the mean and amplitude ((max - min) / 2) of Cl,
+its rms, the Strouhal number of the window's lift (``diagnostics.strouhal_number``: does St
+still drift while the amplitude grows?), the mean Cd, and the shedding mode's envelope A and
+growth rate d ln A / dt (``diagnostics.lift_envelope`` around the St of the record's second
+half, the saturated shedding of a run long enough to show its growth; a least-squares slope of
+ln A over the window; unreliable in the first and last window, where the envelope's mirror
+image joins).
 ``--landau A_LO A_HI`` also fits the Stuart-Landau amplitude equation,
 d ln A / dt = sigma - l A^2, over the samples of the growth phase with A_LO < A < A_HI
 (before A first exceeds A_HI) and prints sigma (the linear growth rate) and l.

@@ -179,6 +179,9 @@ def cmd_sweep(args) -> int:
             "run_time_s": result.run_time_s,
         },
     )
+    for index, history in enumerate(result.histories):  # member k: row k of sweep.csv
+        (out / "members" / f"{index:03d}").mkdir(parents=True, exist_ok=True)
+        io.write_history(out / "members" / f"{index:03d}" / "history.h5", history)
     plotting.sweep_plot(result.rows, result.varied, out / "sweep.png")
     failed = sum(row["status"] != "ok" for row in result.rows)
     print(json.dumps({"out": str(out), "members": len(result.rows), "failed": failed}))

@@ -35,7 +35,9 @@ from jaxsph.state import Kind
 @dataclasses.dataclass
 class SweepResult:
     """One row per member (its varied values, metrics, status, steps), the resolved
-    parameters all members share (``params``: defaults, preset and ``fixed``), and timings."""
+    parameters all members share (``params``: defaults, preset and ``fixed``), timings, and
+    each member's per-step history (``histories``, in the order of ``rows``; what
+    ``history.h5`` of a ``jaxsph run`` holds)."""
 
     rows: list[dict]
     varied: list[str]
@@ -44,6 +46,7 @@ class SweepResult:
     compile_time_s: float
     run_time_s: float
     devices: int
+    histories: list[dict[str, np.ndarray]]
 
 
 def members(scene: str, vary: dict[str, list], fixed: dict | None = None) -> list[Scene]:
@@ -142,15 +145,18 @@ def sweep(
     for index, member in enumerate(built):
         groups.setdefault(member.config, []).append(index)
     rows: list[dict] = [{} for _ in built]
+    member_histories: list[dict] = [{} for _ in built]
     compile_s = run_s = 0.0
     for indices in groups.values():
         group = [built[i] for i in indices]
         finals, histories, c, r = run_group(group, devices=n_devices, progress=progress)
         compile_s, run_s = compile_s + c, run_s + r
         for i, member, final, history in zip(indices, group, finals, histories, strict=True):
-            rows[i] = _row(member, list(vary), final, history)
+            rows[i], member_histories[i] = _row(member, list(vary), final, history), history
     shared = {k: v for k, v in built[0].values.items() if k not in vary}
-    return SweepResult(rows, list(vary), shared, len(groups), compile_s, run_s, n_devices)
+    return SweepResult(
+        rows, list(vary), shared, len(groups), compile_s, run_s, n_devices, member_histories
+    )
 
 
 def _row(member: Scene, varied: list[str], final, history: dict) -> dict:

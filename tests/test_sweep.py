@@ -1,6 +1,7 @@
 """Vmapped sweeps: members equal individual runs, one compiled program per static
 configuration, a failing member reports its status without stopping the others, sharding over
-2 forced CPU devices agrees with the unsharded sweep, and the CLI writes sweep.csv and a plot."""
+2 forced CPU devices agrees with the unsharded sweep, and the CLI writes sweep.csv, a plot and
+each member's history."""
 
 import csv
 import json
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import sweep
+from jaxsph import io, sweep
 from jaxsph.cli import EXIT_BAD_INPUT, main
 from jaxsph.state import Status
 
@@ -65,7 +66,7 @@ SHARDED = textwrap.dedent(
     import json
     import jax
     import jaxsph
-    from jaxsph import sweep
+    from jaxsph import io, sweep
     assert len(jax.devices()) == 2, jax.devices()
     vary = {"re": [50.0, 100.0, 200.0]}  # 3 members: padded to 4 when sharded
     small = {"nx": 16, "t_end": 0.1}
@@ -110,6 +111,14 @@ def test_cli_sweep_writes_csv_json_and_plot(tmp_path, capsys):
     assert info["params"]["nx"] == 16 and info["params"]["t_end"] == 0.2
     assert "re" not in info["params"] and info["params"]["precision"] == "float64"
     assert (out / "sweep.png").stat().st_size > 0
+    # each member's time series, as a single run's history.h5 holds it
+    single = jaxsph.run("taylor-green", re=50.0, **SMALL).history
+    histories = [io.read_history(out / "members" / f"{k:03d}" / "history.h5") for k in (0, 1)]
+    assert [len(h["time"]) for h in histories] == [int(r["steps"]) for r in rows]
+    assert set(histories[0]) == set(single)
+    np.testing.assert_array_equal(histories[0]["time"], single["time"])
+    np.testing.assert_allclose(histories[0]["kinetic_energy"], single["kinetic_energy"], rtol=1e-9)
+    assert not np.allclose(histories[1]["kinetic_energy"], single["kinetic_energy"], rtol=1e-6)
 
 
 @pytest.mark.parametrize(
