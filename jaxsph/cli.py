@@ -10,6 +10,7 @@ after writing the output it has.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import warnings
@@ -55,9 +56,24 @@ def cmd_scenes(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
+@contextlib.contextmanager
+def one_line_warnings():
+    """Checkpoint warnings (a corrupt file skipped on resume) and capacity raises, each one
+    line on stderr, every time."""
     from jaxsph.checkpoint import CheckpointWarning
-    from jaxsph.driver import CapacityWarning, SimulationError, simulate
+    from jaxsph.driver import CapacityWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", CheckpointWarning)
+        warnings.simplefilter("always", CapacityWarning)
+        warnings.showwarning = lambda message, *_: print(
+            f"jaxsph: warning: {message}", file=sys.stderr
+        )
+        yield
+
+
+def cmd_run(args) -> int:
+    from jaxsph.driver import SimulationError, simulate
 
     every = args.checkpoint_every
     if not (every.isascii() and every.isdigit()):
@@ -70,14 +86,7 @@ def cmd_run(args) -> int:
     scene = scenes.build(args.scene, overrides_of(args))
     out = args.resume or args.out or f"runs/{args.scene}"
     try:
-        with warnings.catch_warnings():
-            # checkpoint warnings (a corrupt file skipped on resume) and capacity raises are
-            # one line each on stderr
-            warnings.simplefilter("always", CheckpointWarning)
-            warnings.simplefilter("always", CapacityWarning)
-            warnings.showwarning = lambda message, *_: print(
-                f"jaxsph: warning: {message}", file=sys.stderr
-            )
+        with one_line_warnings():
             result = simulate(
                 scene,
                 out_dir=out,
@@ -152,13 +161,14 @@ def cmd_sweep(args) -> int:
 
     from jaxsph import io, plotting, sweep
 
-    result = sweep.sweep(
-        args.scene,
-        parse_vary(args.vary),
-        overrides_of(args),
-        devices=args.devices,
-        progress=not args.quiet,
-    )
+    with one_line_warnings():
+        result = sweep.sweep(
+            args.scene,
+            parse_vary(args.vary),
+            overrides_of(args),
+            devices=args.devices,
+            progress=not args.quiet,
+        )
     out = pathlib.Path(args.out or f"runs/{args.scene}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     keys = list(dict.fromkeys(k for row in result.rows for k in row))
@@ -177,6 +187,7 @@ def cmd_sweep(args) -> int:
             "devices": result.devices,
             "compile_time_s": result.compile_time_s,
             "run_time_s": result.run_time_s,
+            "capacity_raises": result.capacity_raises,
         },
     )
     for index, history in enumerate(result.histories):  # member k: row k of sweep.csv

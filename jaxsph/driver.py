@@ -192,21 +192,7 @@ def simulate(
         state, diags, taken = compiled(first, scene.params, stop)
         while needed := raised_capacities(scene, state):
             for name, new in needed:
-                message = (
-                    f"raised {name} from {getattr(scene.config, name)} to {new} at step "
-                    f"{int(state.step)} (t = {float(state.time):.6g}) and reran the chunk from "
-                    f"step {int(first.step)}; --set {name}={new} starts there"
-                )
-                warnings.warn(message, CapacityWarning, stacklevel=2)
-                raises.append(
-                    {
-                        "parameter": name,
-                        "from": getattr(scene.config, name),
-                        "to": new,
-                        "step": int(state.step),
-                        "time": float(state.time),
-                    }
-                )
+                raises.append(announce_raise(scene.config, name, new, state, first))
                 scene = with_capacity(scene, name, new)
             t0 = time.perf_counter()
             compiled = _compiled_chunk(scene, length, first)
@@ -289,6 +275,21 @@ def with_capacity(scene: Scene, name: str, value: int) -> Scene:
     """``scene`` with the static capacity ``name`` (max_neighbors, cell_capacity) set to
     ``value``; its parameters keep recording the user's choice (0: automatic)."""
     return dataclasses.replace(scene, config=dataclasses.replace(scene.config, **{name: value}))
+
+
+def announce_raise(config: Config, name: str, new: int, state: State, first: State) -> dict:
+    """Warn (``CapacityWarning``) that capacity ``name`` of ``config`` goes up to ``new``
+    because ``state`` overflowed it, the chunk being rerun from ``first``; return the record
+    the summary keeps (parameter, from, to, step, time)."""
+    step, t = int(state.step), float(state.time)
+    old = getattr(config, name)
+    warnings.warn(
+        f"raised {name} from {old} to {new} at step {step} (t = {t:.6g}) and reran the chunk "
+        f"from step {int(first.step)}; --set {name}={new} starts there",
+        CapacityWarning,
+        stacklevel=3,
+    )
+    return {"parameter": name, "from": old, "to": new, "step": step, "time": t}
 
 
 def raised_capacities(scene: Scene, state: State) -> list[tuple[str, int]]:

@@ -11,7 +11,9 @@ changes the configuration (nx, a model choice) makes one group per value.
 With several devices the batch axis is sharded over them (``jax.sharding``, one mesh axis
 "batch"; the batch is padded to a multiple of the device count by repeating its last member,
 whose copies are dropped). Under vmap a member that goes unhealthy freezes at its failing step
-and reports its status; the others run on.
+and reports its status; the others run on. Automatic capacities (``max_neighbors``,
+``cell_capacity`` at 0) grow as in ``driver.simulate``: a chunk in which a running member
+overflows one is rerun, for the whole group, with room for the fullest member.
 """
 
 from __future__ import annotations
@@ -26,7 +28,16 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsph import scenes
-from jaxsph.driver import chunk_plan, chunk_rollout, history_dict, plain_value, status_message
+from jaxsph.driver import (
+    announce_raise,
+    chunk_plan,
+    chunk_rollout,
+    history_dict,
+    plain_value,
+    raised_capacities,
+    status_message,
+    with_capacity,
+)
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import ParameterError, Scene
 from jaxsph.state import Kind
@@ -37,7 +48,8 @@ class SweepResult:
     """One row per member (its varied values, metrics, status, steps), the resolved
     parameters all members share (``params``: defaults, preset and ``fixed``), timings, and
     each member's per-step history (``histories``, in the order of ``rows``; what
-    ``history.h5`` of a ``jaxsph run`` holds)."""
+    ``history.h5`` of a ``jaxsph run`` holds), and the automatic capacities raised on the way
+    (``capacity_raises``: as in a run's summary, with the ``member`` whose state needed it)."""
 
     rows: list[dict]
     varied: list[str]
@@ -47,6 +59,7 @@ class SweepResult:
     run_time_s: float
     devices: int
     histories: list[dict[str, np.ndarray]]
+    capacity_raises: list[dict]
 
 
 def members(scene: str, vary: dict[str, list], fixed: dict | None = None) -> list[Scene]:
@@ -82,12 +95,12 @@ def _shard(tree, n_devices: int):
 
 def run_group(
     group: list[Scene], *, devices: int = 1, progress: bool = False
-) -> tuple[list, list[dict], float, float]:
+) -> tuple[list, list[dict], float, float, list[dict]]:
     """Run scenes sharing one Config as one vmapped program.
 
-    Returns (final states, histories, compile seconds, run seconds), one entry per member.
+    Returns (final states, histories, compile seconds, run seconds), one entry per member, and
+    the capacity raises (``member``: the index in ``group`` of the state that needed it).
     """
-    config = group[0].config
     n_members = len(group)
     padded = group + [group[-1]] * (-n_members % devices)
     state = _stack([s.state for s in padded])
@@ -99,17 +112,32 @@ def run_group(
     if devices > 1:
         state, params, stop = _shard((state, params, stop), devices)
 
-    def chunk(s, p, k):
-        return chunk_rollout(config, s, p, length, k)
+    def compile_chunk(config, state):
+        def chunk(s, p, k):
+            return chunk_rollout(config, s, p, length, k)
+
+        return jax.jit(jax.vmap(chunk)).lower(state, params, stop).compile()
 
     t0 = time.perf_counter()
-    compiled = jax.jit(jax.vmap(chunk)).lower(state, params, stop).compile()
+    compiled = compile_chunk(group[0].config, state)
     compile_s = time.perf_counter() - t0
     bar = ProgressBar(n_max, label=f"sweep of {n_members}", enabled=progress)
-    records = []
+    records, raises = [], []
     start = time.perf_counter()
     for _ in range(n_chunks):
-        state, diags, taken = compiled(state, params, stop)
+        begin = state
+        state, diags, taken = compiled(begin, params, stop)
+        while needed := _group_raises(group, begin, state):
+            for name, (new, i) in needed.items():
+                record = announce_raise(
+                    group[0].config, name, new, _member(state, i), _member(begin, i)
+                )
+                raises.append({**record, "member": i})
+                group = [with_capacity(s, name, new) for s in group]
+            t0 = time.perf_counter()
+            compiled = compile_chunk(group[0].config, begin)
+            compile_s += time.perf_counter() - t0
+            state, diags, taken = compiled(begin, params, stop)
         records.append((jax.tree_util.tree_map(np.asarray, diags), np.asarray(taken)))
         done = int(np.max(np.asarray(state.step) - first))
         bar.update(done, t=float(np.max(np.asarray(state.time))))
@@ -123,7 +151,22 @@ def run_group(
         finals.append(_member(state, i))
         parts = [{k: v[t[i]] for k, v in history_dict(_member(d, i)).items()} for d, t in records]
         histories.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
-    return finals, histories, compile_s, run_s
+    return finals, histories, compile_s, run_s, raises
+
+
+def _group_raises(group: list[Scene], begin, state) -> dict[str, tuple[int, int]]:
+    """{capacity: (new value, member that needs the most)} over the members that were
+    running at the chunk's start and stopped on an automatic capacity
+    (``driver.raised_capacities``); empty when no member needs one."""
+    needed: dict[str, tuple[int, int]] = {}
+    was, now = np.asarray(begin.status), np.asarray(state.status)
+    for i, scene in enumerate(group):
+        if was[i] or not now[i]:
+            continue
+        for name, new in raised_capacities(scene, _member(state, i)):
+            if new > needed.get(name, (0, 0))[0]:
+                needed[name] = (new, i)
+    return needed
 
 
 def sweep(
@@ -147,15 +190,25 @@ def sweep(
     rows: list[dict] = [{} for _ in built]
     member_histories: list[dict] = [{} for _ in built]
     compile_s = run_s = 0.0
+    capacity_raises = []
     for indices in groups.values():
         group = [built[i] for i in indices]
-        finals, histories, c, r = run_group(group, devices=n_devices, progress=progress)
+        finals, histories, c, r, raised = run_group(group, devices=n_devices, progress=progress)
         compile_s, run_s = compile_s + c, run_s + r
+        capacity_raises += [{**record, "member": indices[record["member"]]} for record in raised]
         for i, member, final, history in zip(indices, group, finals, histories, strict=True):
             rows[i], member_histories[i] = _row(member, list(vary), final, history), history
     shared = {k: v for k, v in built[0].values.items() if k not in vary}
     return SweepResult(
-        rows, list(vary), shared, len(groups), compile_s, run_s, n_devices, member_histories
+        rows,
+        list(vary),
+        shared,
+        len(groups),
+        compile_s,
+        run_s,
+        n_devices,
+        member_histories,
+        capacity_raises,
     )
 
 

@@ -1,7 +1,7 @@
 """Vmapped sweeps: members equal individual runs, one compiled program per static
 configuration, a failing member reports its status without stopping the others, sharding over
-2 forced CPU devices agrees with the unsharded sweep, and the CLI writes sweep.csv, a plot and
-each member's history."""
+2 forced CPU devices agrees with the unsharded sweep, automatic capacities grow for the whole
+group, and the CLI writes sweep.csv, a plot and each member's history."""
 
 import csv
 import json
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxsph
-from jaxsph import io, sweep
+from jaxsph import driver, io, sweep
 from jaxsph.cli import EXIT_BAD_INPUT, main
 from jaxsph.state import Status
 
@@ -49,10 +49,12 @@ def test_static_parameter_makes_one_group_per_value():
 
 
 def test_failing_member_reports_status_and_the_others_run_on():
-    members = sweep.members("taylor-green", {"re": [100.0, 200.0]}, SMALL)
+    # capacities set (not automatic), so an overflow stops the member instead of growing them
+    fixed = {**SMALL, "max_neighbors": 28, "cell_capacity": 12}
+    members = sweep.members("taylor-green", {"re": [100.0, 200.0]}, fixed)
     # a time step 20x the advective limit sends member 1 through the cell list
     members[1].params = eqx.tree_at(lambda p: p.dt, members[1].params, 20 * members[1].params.dt)
-    finals, histories, _, _ = sweep.run_group(members)
+    finals, histories, _, _, _ = sweep.run_group(members)
     assert int(finals[0].status) == 0 and int(finals[0].step) == members[0].n_steps
     assert int(finals[1].status) != 0
     assert int(finals[1].step) < members[1].n_steps
@@ -61,12 +63,36 @@ def test_failing_member_reports_status_and_the_others_run_on():
     print("member 1:", Status(int(finals[1].status)))
 
 
+def test_automatic_capacities_grow_for_the_whole_group():
+    """A group whose automatic capacities are too small (8 neighbour and 4 cell slots, the
+    parameters left at 0) raises them for all members, reruns the chunk, and ends exactly as
+    the group built with the raised values."""
+    vary, small = {"re": [100.0, 200.0]}, {"nx": 12, "t_end": 0.1}
+    tight = [
+        driver.with_capacity(driver.with_capacity(m, "max_neighbors", 8), "cell_capacity", 4)
+        for m in sweep.members("taylor-green", vary, small)
+    ]
+    with pytest.warns(driver.CapacityWarning) as warned:
+        finals, _, _, _, raises = sweep.run_group(tight)
+    print("capacity raises:", raises)
+    assert sorted(r["parameter"] for r in raises) == ["cell_capacity", "max_neighbors"]
+    assert len(warned) == 2 and all(r["member"] in (0, 1) and r["step"] >= 1 for r in raises)
+    raised = {r["parameter"]: r["to"] for r in raises}
+    assert raised["max_neighbors"] >= 20 and raised["cell_capacity"] >= 9  # lattice: 20 and 9
+    sized = sweep.members("taylor-green", vary, {**small, **raised})
+    expected, _, _, _, none = sweep.run_group(sized)
+    assert none == []
+    for got, want, member in zip(finals, expected, sized, strict=True):
+        assert int(got.status) == 0 and int(got.step) == member.n_steps
+        np.testing.assert_array_equal(got.position, want.position)
+
+
 SHARDED = textwrap.dedent(
     """
     import json
     import jax
     import jaxsph
-    from jaxsph import io, sweep
+    from jaxsph import driver, io, sweep
     assert len(jax.devices()) == 2, jax.devices()
     vary = {"re": [50.0, 100.0, 200.0]}  # 3 members: padded to 4 when sharded
     small = {"nx": 16, "t_end": 0.1}
