@@ -8,17 +8,20 @@ the driver needs to go on as if it had never stopped:
   with its exact dtype;
 * ``history/<key>``: the per-step time series recorded so far;
 * the root attribute ``meta``: JSON with the scene name, its resolved parameters, the number
-  of chunks done, the chunk length, the step count of the whole run, the snapshots written
-  so far (paths relative to DIR, time, particle count) and the automatic capacities the
-  driver raised so far;
+  of chunks done, the chunk length, the step count of the whole run, its time step, the
+  snapshot cadence (in chunks), the snapshots written so far (paths relative to DIR, time,
+  particle count) and the automatic capacities the driver raised so far;
 * the root attribute ``sha256``: the SHA-256 of the datasets (name, dtype, shape, bytes, in
   name order) and of ``meta``.
 
 Files are written atomically (temporary file, fsync, ``os.replace``), so a crash leaves the
 previous checkpoints intact; :func:`find_checkpoint` still checks each candidate, newest first,
 and skips a truncated or corrupt one with a ``CheckpointWarning`` naming it. A checkpoint of
-another scene, other parameters or another chunk plan is refused with a ``ParameterError``:
-continuing from it would not reproduce the run it claims to belong to.
+another scene or other parameters is refused with a ``ParameterError``: continuing from it
+would not reproduce the run it claims to belong to. The one parameter that may differ is
+``t_end``, past the checkpoint's time: the driver then extends (or cuts short) the run from it
+with the checkpoint's time step and chunks, so up to the old end it is the run that wrote the
+checkpoint.
 """
 
 from __future__ import annotations
@@ -62,6 +65,10 @@ class Checkpoint:
         chunk: number of chunks done; the run continues with chunk index ``chunk``.
         chunk_length: steps per chunk of the run's plan.
         n_steps: steps of the whole run.
+        dt: the run's time step; None in checkpoints written before it was recorded (then
+            t_end / n_steps, as the scenes set it).
+        snapshot_every: chunks between snapshots (0: none); None in checkpoints written
+            before it was recorded (then it follows from the plan of ``n_steps``).
         state: the state after ``chunk`` chunks.
         history: per-step series of the steps done so far.
         snapshots: ``(path relative to the run folder, time, particle count)`` of each snapshot
@@ -79,6 +86,8 @@ class Checkpoint:
     history: dict[str, np.ndarray]
     snapshots: tuple[tuple[str, float, int], ...]
     capacity_raises: tuple[dict, ...] = ()
+    dt: float | None = None
+    snapshot_every: int | None = None
 
     @property
     def step(self) -> int:
@@ -109,6 +118,8 @@ def write_checkpoint(directory: str | os.PathLike, checkpoint: Checkpoint) -> Pa
                 "chunk": checkpoint.chunk,
                 "chunk_length": checkpoint.chunk_length,
                 "n_steps": checkpoint.n_steps,
+                "dt": checkpoint.dt,
+                "snapshot_every": checkpoint.snapshot_every,
                 "snapshots": checkpoint.snapshots,
                 "capacity_raises": checkpoint.capacity_raises,
             }
@@ -164,6 +175,8 @@ def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
         history=history,
         snapshots=tuple((str(p), float(t), int(n)) for p, t, n in info["snapshots"]),
         capacity_raises=tuple(info.get("capacity_raises", ())),
+        dt=info.get("dt"),
+        snapshot_every=info.get("snapshot_every"),
     )
 
 
@@ -172,8 +185,6 @@ def find_checkpoint(
     *,
     scene: str,
     params: dict,
-    chunk_length: int,
-    n_steps: int,
     defaults: dict | None = None,
 ) -> Checkpoint | None:
     """The newest intact checkpoint in ``directory``, checked against the run to continue.
@@ -184,14 +195,14 @@ def find_checkpoint(
 
     Args:
         directory: the run's ``checkpoints`` folder.
-        scene, params: name and resolved parameters (``Scene.values``) of the run to continue.
-        chunk_length, n_steps: the run's chunk plan.
+        scene, params: name and resolved parameters (``Scene.values``) of the run to continue
+            (its ``t_end`` may differ: a later one extends the checkpoint's run).
         defaults: the scene's parameter defaults. A parameter the checkpoint does not record
             (one added to the scene after it was written) matches at its default value.
 
     Raises:
-        ParameterError: if the newest intact checkpoint belongs to another scene, other
-            parameters or another chunk plan.
+        ParameterError: if the newest intact checkpoint belongs to another scene or other
+            parameters, or this run's ``t_end`` is not past it.
     """
     for _, path in _checkpoints_newest_first(Path(directory)):
         try:
@@ -199,7 +210,7 @@ def find_checkpoint(
         except CheckpointError as e:
             warnings.warn(f"{e}; skipping it", CheckpointWarning, stacklevel=2)
             continue
-        _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defaults or {})
+        _check_matches(path, checkpoint, scene, params, defaults or {})
         return checkpoint
     warnings.warn(
         f"no usable checkpoint in {os.fspath(directory)!r}; starting from step 0",
@@ -209,7 +220,7 @@ def find_checkpoint(
     return None
 
 
-def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defaults) -> None:
+def _check_matches(path, checkpoint, scene, params, defaults) -> None:
     if checkpoint.scene != scene:
         raise ParameterError(
             f"checkpoint {os.fspath(path)!r} is of scene '{checkpoint.scene}', not '{scene}'"
@@ -221,7 +232,7 @@ def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defau
         for k in current.keys() - checkpoint.params.keys()
         if k in defaults and current[k] == defaults[k]
     }
-    keys = (current.keys() | checkpoint.params.keys()) - added_at_default
+    keys = (current.keys() | checkpoint.params.keys()) - added_at_default - {"t_end"}
     differ = sorted(k for k in keys if current.get(k) != checkpoint.params.get(k))
     if differ:
         changes = ", ".join(
@@ -232,10 +243,12 @@ def _check_matches(path, checkpoint, scene, params, chunk_length, n_steps, defau
             "resume with the same scene and parameters (--set values), or start a new run in "
             "another folder"
         )
-    if (checkpoint.chunk_length, checkpoint.n_steps) != (chunk_length, n_steps):
+    t_end, t = current.get("t_end"), float(checkpoint.state.time)
+    if t_end != checkpoint.params.get("t_end") and not t_end > t * (1 + 1e-9):
         raise ParameterError(
-            f"checkpoint {os.fspath(path)!r} has chunks of {checkpoint.chunk_length} steps over "
-            f"{checkpoint.n_steps} steps; this run has {chunk_length} over {n_steps}"
+            f"checkpoint {os.fspath(path)!r} is at t = {t:.6g}; t_end = {t_end!r} does not "
+            f"reach past it: resume with a later t_end (or the run's own, "
+            f"{checkpoint.params.get('t_end')!r})"
         )
 
 

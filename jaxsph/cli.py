@@ -257,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--resume",
         metavar="DIR",
         help="continue the run in DIR from its newest intact checkpoint (same SCENE and --set "
-        "values; --out defaults to DIR)",
+        "values, but a later --set t_end=T extends the run; --out defaults to DIR)",
     )
     run.set_defaults(func=cmd_run)
     lst = sub.add_parser("scenes", help="list scenes and their parameters")

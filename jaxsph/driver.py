@@ -17,6 +17,9 @@ steps (chunks are the unit of work, so N is rounded up to a chunk end) and at th
 run. ``resume=True`` continues from the newest intact checkpoint: the chunk plan depends only
 on the scene's parameters, so the resumed run takes the same compiled chunks from the same
 states as an uninterrupted one and ends bit-identical to it, history and snapshots included.
+A resume with a later ``t_end`` extends the run (an earlier one, still past the checkpoint,
+cuts it short): it goes on in the checkpoint's chunks and snapshot cadence, so up to the old
+end it is the original run, bit for bit, and the summary's metrics cover the whole new run.
 
 Capacities left automatic (``max_neighbors`` and ``cell_capacity`` 0) grow instead of stopping
 the run: a chunk that overflows one is rerun from its first state with room for the failing
@@ -33,12 +36,13 @@ import pathlib
 import time
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import boundaries, io
-from jaxsph.checkpoint import Checkpoint, find_checkpoint, write_checkpoint
+from jaxsph.checkpoint import Checkpoint, CheckpointWarning, find_checkpoint, write_checkpoint
 from jaxsph.integrate import StepDiagnostics, rollout
 from jaxsph.neighbors import cell_coordinates, find_neighbors, sort_by_cell
 from jaxsph.progress import ProgressBar
@@ -137,7 +141,8 @@ def simulate(
             at or past every multiple of this many steps, and at the end of the run (0: off).
             The newest two are kept. An unhealthy state is never checkpointed.
         resume: continue from the newest intact checkpoint in ``out_dir/checkpoints`` (a
-            corrupt one is skipped with a ``CheckpointWarning``; with none, start from step 0).
+            corrupt one is skipped with a ``CheckpointWarning``; with none, start from step 0);
+            a ``t_end`` other than the checkpoint's extends or shortens its run.
 
     Returns:
         ``RunResult`` with the final state, the history and the summary.
@@ -155,18 +160,20 @@ def simulate(
     out = None if out_dir is None else pathlib.Path(out_dir)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    n_chunks, length, every = chunk_plan(scene.n_steps, scene.values.get("snapshots", 0))
+    snapshot_count = scene.values.get("snapshots", 0)
+    n_chunks, length, every = chunk_plan(scene.n_steps, snapshot_count)
     start = None
     if resume:
         start = find_checkpoint(
             out / "checkpoints",
             scene=scene.name,
             params=scene.values,
-            chunk_length=length,
-            n_steps=scene.n_steps,
             # {} for a scene built by hand, not registered
             defaults=SCENES[scene.name].defaults if scene.name in SCENES else {},
         )
+    if start is not None:
+        scene, length, every = _continued(scene, start, snapshot_count)
+        n_chunks = start.chunk + math.ceil((scene.n_steps - start.step) / length)
     raises = [] if start is None else list(start.capacity_raises)
     for raised in raises:
         scene = with_capacity(scene, raised["parameter"], raised["to"])
@@ -219,6 +226,8 @@ def simulate(
                 chunk=chunk + 1,
                 chunk_length=length,
                 n_steps=scene.n_steps,
+                dt=float(scene.params.dt),
+                snapshot_every=every,
                 state=state,
                 history=_concatenate(records),
                 snapshots=tuple((p.relative_to(out).as_posix(), t, n) for p, t, n in snapshots),
@@ -269,6 +278,29 @@ def simulate(
     if status and throw:
         raise SimulationError(message, result)
     return result
+
+
+def _continued(scene: Scene, start: Checkpoint, snapshot_count: int):
+    """(scene, chunk length, snapshot cadence) of the run that ``start`` continues: its time
+    step, chunks and cadence; its step count, or with another ``t_end`` the steps of its time
+    step that reach it (announced with a ``CheckpointWarning``)."""
+    dt = start.dt if start.dt is not None else start.params["t_end"] / start.n_steps
+    every = start.snapshot_every
+    if every is None:
+        every = chunk_plan(start.n_steps, snapshot_count)[2]
+    n_steps = start.n_steps
+    t_end = scene.values["t_end"]
+    if t_end != start.params["t_end"]:
+        n_steps = max(start.step + 1, math.ceil(t_end / dt - 1e-9))
+        warnings.warn(
+            f"t_end {start.params['t_end']} -> {t_end}: the run goes on from step {start.step} "
+            f"to step {n_steps} (t = {n_steps * dt:.6g}) with its time step {dt:.6g} and "
+            f"chunks of {start.chunk_length} steps",
+            CheckpointWarning,
+            stacklevel=3,
+        )
+    params = eqx.tree_at(lambda p: p.dt, scene.params, jnp.asarray(dt, scene.params.dt.dtype))
+    return dataclasses.replace(scene, params=params, n_steps=n_steps), start.chunk_length, every
 
 
 def with_capacity(scene: Scene, name: str, value: int) -> Scene:

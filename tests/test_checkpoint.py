@@ -1,6 +1,7 @@
 """Checkpoint and resume: a run interrupted (or SIGKILLed) and resumed ends bit-identical to an
-uninterrupted one; damaged checkpoints are skipped with a warning naming them; a resume with
-other parameters, or a bad ``--checkpoint-every``, is refused before anything compiles.
+uninterrupted one; a resume with a later t_end extends the run, the original run unchanged up
+to its end; damaged checkpoints are skipped with a warning naming them; a resume with other
+parameters, or a bad ``--checkpoint-every``, is refused before anything compiles.
 
 Every run here is the same small scene (TGV, nx = 16, t_end = 10: 493 steps in 20 chunks of 25),
 so the process compiles its chunk once."""
@@ -197,6 +198,40 @@ def test_resume_after_interrupt_is_bit_identical(scene, reference, interrupted, 
     _assert_same_series(final.history, reference[0].history)
 
 
+def test_resume_with_a_later_t_end_extends_the_run(scene, reference, interrupted, tmp_path):
+    """The interrupted run (checkpoint at step 150 of 493, dt = 10 / 493) resumed with t_end 12
+    goes on with its time step and chunks of 25 steps to step 592 (t = 12.008): up to step 493
+    it is the reference run bit for bit. Resumed again with t_end 12 it has nothing left to
+    run. A t_end before the checkpoint's time is refused, naming t_end."""
+    out_dir = _copy(interrupted, tmp_path)
+    longer = scenes.build(TGV, {**VALUES, "t_end": "12"})
+    compiled = driver.compile_count
+    message = r"t_end 10.0 -> 12.0: the run goes on from step 150 to step 592 \(t = 12.008"
+    with pytest.warns(CheckpointWarning, match=message):
+        result = driver.simulate(longer, out_dir=out_dir, checkpoint_every=EVERY, resume=True)
+    assert driver.compile_count == compiled  # the same compiled chunk
+    assert result.resumed_from_step == 150 and result.scene.n_steps == 592
+    assert float(result.scene.params.dt) == float(scene.params.dt)
+    assert int(result.final.step) == 592
+    assert float(result.final.time) == pytest.approx(592 * 10 / 493, rel=1e-12)
+    history = result.history
+    _assert_same_series({k: v[: scene.n_steps] for k, v in history.items()}, reference[0].history)
+    assert len(history["time"]) == 592 and np.all(np.diff(history["time"]) > 0)
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["params"]["t_end"] == 12.0 and summary["steps"] == 592
+    # the metrics are those of the new end
+    assert summary["metrics"] == result.summary["metrics"] != reference[0].summary["metrics"]
+    final = read_checkpoint(_checkpoint_path(out_dir, 592))
+    assert (final.params["t_end"], final.chunk_length, final.dt) == (12.0, 25, 10 / 493)
+    again = driver.simulate(longer, out_dir=out_dir, resume=True)
+    assert again.resumed_from_step == 592
+    _assert_same_state(again.final, result.final)
+
+    shorter = scenes.build(TGV, {**VALUES, "t_end": "2"})
+    with pytest.raises(ParameterError, match=r"t = 3.04.*; t_end = 2.0 does not reach past it"):
+        driver.simulate(shorter, out_dir=_copy(interrupted, tmp_path / "short"), resume=True)
+
+
 def _truncate(path):
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
@@ -335,19 +370,15 @@ def test_resume_with_other_parameters_or_folder_is_refused(interrupted, tmp_path
     assert not other.exists()
 
     with pytest.raises(ParameterError, match="of scene 'taylor-green', not 'poiseuille'"):
-        find_checkpoint(
-            out_dir / "checkpoints", scene="poiseuille", params={}, chunk_length=25, n_steps=493
-        )
+        find_checkpoint(out_dir / "checkpoints", scene="poiseuille", params={})
 
 
 def test_a_parameter_added_since_the_checkpoint_matches_only_at_its_default(scene, interrupted):
     """A checkpoint written before the scene had a parameter resumes while that parameter is
     at its default (the run it continues had the same physics); any other value is refused."""
-    _, length, _ = driver.chunk_plan(scene.n_steps, scene.values.get("snapshots", 0))
-    plan = {"chunk_length": length, "n_steps": scene.n_steps}
     folder = interrupted / "checkpoints"
     newer = {**scene.values, "new_option": 1.5}
-    found = find_checkpoint(folder, scene=TGV, params=newer, defaults={"new_option": 1.5}, **plan)
+    found = find_checkpoint(folder, scene=TGV, params=newer, defaults={"new_option": 1.5})
     assert found is not None and found.step > 0
     with pytest.raises(ParameterError, match="new_option = None there, 2.0 here"):
         find_checkpoint(
@@ -355,7 +386,6 @@ def test_a_parameter_added_since_the_checkpoint_matches_only_at_its_default(scen
             scene=TGV,
             params={**newer, "new_option": 2.0},
             defaults={"new_option": 1.5},
-            **plan,
         )
     with pytest.raises(ParameterError, match="new_option = None there, 1.5 here"):
-        find_checkpoint(folder, scene=TGV, params=newer, **plan)  # no defaults: a difference
+        find_checkpoint(folder, scene=TGV, params=newer)  # no defaults: a difference
