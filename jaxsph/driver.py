@@ -14,9 +14,10 @@ with what happened, when and where (``throw=False`` returns the result instead).
 With ``checkpoint_every=N`` the driver also writes a full checkpoint (``jaxsph.checkpoint``) to
 ``out_dir/checkpoints`` at the end of the first chunk that ends at or past each multiple of N
 steps (chunks are the unit of work, so N is rounded up to a chunk end) and at the end of the
-run. ``resume=True`` continues from the newest intact checkpoint: the chunk plan depends only
-on the scene's parameters, so the resumed run takes the same compiled chunks from the same
-states as an uninterrupted one and ends bit-identical to it, history and snapshots included.
+run. ``resume=True`` continues from the newest intact checkpoint with the time step, chunk
+length and snapshot cadence it records, so the resumed run takes the same compiled chunks from
+the same states as an uninterrupted one and ends bit-identical to it, history and snapshots
+included.
 A resume with a later ``t_end`` extends the run (an earlier one, still past the checkpoint,
 cuts it short): it goes on in the checkpoint's chunks and snapshot cadence, so up to the old
 end it is the original run, bit for bit, and the summary's metrics cover the whole new run.
