@@ -138,8 +138,9 @@ def main() -> None:
     parser.add_argument("--re", type=float, nargs="+", default=[20, 40, 100])
     parser.add_argument("--resolution", type=int, nargs="+", default=[10])
     parser.add_argument("--no-slip", nargs="+", default=["proper"])
-    # the channel where St meets Williamson at D/dx 10 (README, "The inflow distance and the
-    # width set St"); the 5 D + 12 D x 10 D channel of the older tables reads St 5-10 % high
+    # the channel where St meets Williamson at D/dx 10 (docs/cylinder.md, "The inflow distance
+    # and the width set St"); the 5 D + 12 D x 10 D channel of the older tables reads St 5-10 %
+    # high
     parser.add_argument("--upstream", type=float, default=10.0)
     parser.add_argument("--downstream", type=float, default=12.0)
     parser.add_argument(
@@ -169,6 +170,7 @@ def main() -> None:
         "cylinder` folders",
     )
     args = parser.parse_args()
+    RESULTS.mkdir(exist_ok=True)
     if args.replot:
         # a later file's row replaces an earlier one with the same Re, resolution, model and
         # channel
@@ -181,7 +183,6 @@ def main() -> None:
         print(f"wrote {out}")
         return
     if args.from_runs:
-        RESULTS.mkdir(exist_ok=True)
         rows = from_runs(args.from_runs)
         path = RESULTS / f"{args.name}.csv"
         write_csv(rows, path)
@@ -193,7 +194,6 @@ def main() -> None:
         args.resolution = [6]
         extra = {"upstream": 3.0, "downstream": 6.0, "width": 6.0}
     extra.update(parse_assignments(args.set))  # typed and checked by the scene
-    RESULTS.mkdir(exist_ok=True)
     path = RESULTS / (f"{args.name}_quick.csv" if args.quick else f"{args.name}.csv")
     rows = []
     for resolution in args.resolution:

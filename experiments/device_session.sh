@@ -61,7 +61,7 @@ seconds_per_unit_time=$(python3 -c "import json; s = json.load(open('$WORK/timin
 print(s['run_time_s'] / s['t_end'])")
 echo "timing: ${seconds_per_unit_time} s per D/U"
 
-# shedding triggered by the rotation pulse (README "Triggering the shedding"): t_end 45, the
+# shedding triggered by the rotation pulse (docs/cylinder.md, "Triggering the shedding"): t_end 45, the
 # last 20 D/U averaged (within 0.5 % of t = 30-60 at D/dx 10), instead of 100 and 40
 cylinder 150 45 20 re150    # St: -4.3 % at D/dx 10 (Williamson 0.1834)
 cylinder 60 45 20 re60      # St: +2.6 % at D/dx 10 (Williamson 0.1358)

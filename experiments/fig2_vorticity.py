@@ -1,8 +1,9 @@
 """The seed's Fig. 2: vorticity behind the cylinder at Re 20, 40, 60 and 80 (issue #3).
 
 The four runs share one static configuration, so they compile once; they run one after the
-other (on a CPU a vmapped sweep is slower than a loop, see the README). Vorticity is the
-curl of the corrected difference gradient of the velocity (``integrate.vorticity``).
+other (on a CPU a vmapped sweep is slower than a loop, see docs/gradients.md, "Sweeps").
+Vorticity is the curl of the corrected difference gradient of the velocity
+(``integrate.vorticity``).
 Writes experiments/results/fig2{,_quick}.png and .json (regime, Cd, wake length, St per Re).
 
     python experiments/fig2_vorticity.py --quick   # D/dx 6, 3 D up, 8 D down, 6 D wide, t 40

@@ -117,7 +117,7 @@ def main() -> None:
         s = step_w(s, scene.params)
 
     # sweep of <Cd> and St over the reference window, from the same spun-up state: one
-    # compiled rollout called per Re (on a CPU a loop beats vmap, see the README)
+    # compiled rollout called per Re (on a CPU a loop beats vmap, see docs/gradients.md, "Sweeps")
     run_long = jax.jit(lambda s, p: rollout(scene.config, s, p, longest))
     t0 = time.perf_counter()
     cd, st = [], []

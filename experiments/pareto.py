@@ -40,7 +40,7 @@ VARIANTS = {
     "cubic": {"kernel": "cubic_spline"},
     "float32, cfl 0.5": {"precision": "float32", "cfl": 0.5},
 }
-# the 4 D + 8 D x 8 D channel (blockage 0.125) of the README table
+# the 4 D + 8 D x 8 D channel (blockage 0.125) of docs/speed.md, "The trade for the cylinder"
 CYLINDER = {"re": 40.0, "width": 8.0, "t_end": 40.0, "average_window": 10.0}
 SCENE_VARIANTS = {  # each scene's default shifting order is not a variant of its own
     "taylor-green": tuple(k for k in VARIANTS if k != "shifting order 1"),

@@ -257,7 +257,7 @@ class RotationPulse:
     Breaks the symmetry of a steady wake so that vortex shedding starts without waiting for
     round-off to grow (a cylinder at Re 60, D/dx 10, still had a growing lift amplitude at
     t = 95 D/U without it). Standard practice in cylinder CFD; the shedding that follows is
-    that of the unperturbed flow (checked in the README, "Triggering the shedding").
+    that of the unperturbed flow (checked in docs/cylinder.md, "Triggering the shedding").
 
     Attributes:
         solid: index into ``Config.solids`` of the rotating body.

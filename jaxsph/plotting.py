@@ -32,9 +32,12 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     fig, (ax_l, ax_s) = plt.subplots(1, 2, figsize=(10, 4))
     wake_ref = reference / "wake_length.csv"
     if wake_ref.exists():
-        for r in _read_csv(wake_ref):
-            if r["Re"] and r["L_over_D"]:  # the file also lists entries without a value
-                ax_l.plot(float(r["Re"]), float(r["L_over_D"]), "k^", ms=5, alpha=0.6)
+        points = [
+            (float(r["Re"]), float(r["L_over_D"]))
+            for r in _read_csv(wake_ref)
+            if r["Re"] and r["L_over_D"]  # the file also lists entries without a value
+        ]
+        ax_l.plot(*zip(*points, strict=True), "kx", ms=6, ls="none", label="references")
     st_ref = reference / "strouhal_williamson.csv"
     if st_ref.exists():
         re_w = np.linspace(50, 180, 100)
@@ -44,18 +47,28 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
         channel = tuple(r.get(k) for k in CHANNEL)
         return r["resolution"], r["no_slip"], channel
 
+    # colour: resolution; line: no-slip model; marker: channel (so the variants read apart)
+    resolutions = sorted({r["resolution"] for r in rows})
+    channels = sorted({variant(r)[2] for r in rows}, key=str)
     for key in sorted(set(map(variant, rows)), key=str):
         resolution, no_slip, (up, down, width) = key
-        sel = [r for r in rows if variant(r) == key]
+        sel = sorted((r for r in rows if variant(r) == key), key=lambda r: r["re"])
         label = f"D/dx={resolution}, {no_slip}"
         if width is not None:
             label += f", {up:g}+{down:g} x {width:g} D"
+        style = {
+            "color": f"C{resolutions.index(resolution)}",
+            "linestyle": "--" if no_slip == "pseudo" else "-",
+            "marker": "osD^v"[channels.index(key[2]) % 5],
+            "mfc": "none" if no_slip == "pseudo" else None,
+            "label": label,
+        }
         steady = [(r["re"], r["wake_length_over_d"]) for r in sel if r["wake_length_over_d"]]
         shed = [(r["re"], r["strouhal"]) for r in sel if r["strouhal"]]
         if steady:
-            ax_l.plot(*zip(*steady, strict=True), "o-", label=label)
+            ax_l.plot(*zip(*steady, strict=True), **style)
         if shed:
-            ax_s.plot(*zip(*shed, strict=True), "o-", label=label)
+            ax_s.plot(*zip(*shed, strict=True), **style)
     ax_l.set(xlabel="Re", ylabel="L / D", title="twin-vortex length")
     ax_s.set(xlabel="Re", ylabel="St", title="Strouhal number")
     for ax in (ax_l, ax_s):

@@ -1,4 +1,4 @@
-"""Heavy validations of issue #2 (opt in: ``pytest -m slow``); numbers are in the README."""
+"""Heavy validations of issue #2 (opt in: ``pytest -m slow``); numbers in docs/verification.md."""
 
 import pytest
 

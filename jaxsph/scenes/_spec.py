@@ -30,12 +30,12 @@ VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
 CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
 
 
-# Numerical presets along the measured speed-accuracy trade (experiments/pareto.py; README
-# "Speed and accuracy"): values applied over the defaults, before the user's own overrides.
+# Numerical presets along the measured speed-accuracy trade (experiments/pareto.py;
+# docs/speed.md, "The trade"): values applied over the defaults, before the user's own overrides.
 # They set numerics only; the resolution (nx, resolution) stays the user's choice.
 PRESETS: dict[str, dict[str, Any]] = {
     # fast: at cfl 0.5 the second-order shift transfer over-damps the Taylor-Green vortex
-    # (README "Shifting to second order"), so the fast preset keeps the first order
+    # (docs/cylinder.md, "Shifting to second order"), so the fast preset keeps the first order
     "fast": {"precision": "float32", "cfl": 0.5, "shifting_order": 1},
     "balanced": {},
     "accurate": {"cfl": 0.125, "cg_tol": 1e-10},

@@ -66,7 +66,7 @@ def parameters() -> tuple[Parameter, ...]:
             no_slip=True,
             preconditioner="multigrid",
             # the second-order transfer removes the shifting anti-diffusion that lengthened the
-            # steady wake at the default cfl (README "Shifting to second order")
+            # steady wake at the default cfl (docs/cylinder.md, "Shifting to second order")
             shifting_order=2,
         )
         if p.name != "nx"
