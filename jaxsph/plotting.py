@@ -126,3 +126,37 @@ def sweep_plot(rows: list[dict], varied: list[str], out: pathlib.Path) -> None:
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
+
+
+def onset_plot(
+    members: list[dict], fits: list[dict], window: tuple[float, float], out: pathlib.Path
+) -> None:
+    """Two panels for ``experiments/onset.py``: the lift envelope A(t) of each kicked member
+    (log scale, the analysis ``window`` shaded) and the growth rate sigma against Re for each
+    Stuart-Landau l, with the fitted lines and their Re_c."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_a, ax_s) = plt.subplots(1, 2, figsize=(10, 4))
+    for m in members:
+        ax_a.semilogy(m["_time"], m["_envelope"], label=f"Re {m['re']:g}")
+    ax_a.axvspan(*window, color="0.9")
+    ax_a.set(xlabel="t [D/U]", ylabel="lift envelope A", title="shedding mode")
+    re = np.array([m["re"] for m in members])
+    span = np.linspace(min(re.min(), *(f["re_c"] or re.min() for f in fits)), re.max(), 50)
+    for i, f in enumerate(fits):
+        sigma = [m["sigma"][f"{f['landau_l']:g}"] for m in members]
+        label = f"l = {f['landau_l']:g}" + (f": Re_c {f['re_c']:.1f}" if f["re_c"] else "")
+        ax_s.plot(re, sigma, "o", color=f"C{i}", label=label)
+        if f["re_c"]:
+            ax_s.plot(span, f["slope"] * (span - f["re_c"]), "-", color=f"C{i}", lw=0.8)
+    ax_s.axhline(0, color="k", lw=0.8)
+    ax_s.set(xlabel="Re", ylabel="sigma = d ln A / dt + l A^2 [U/D]", title="growth rate")
+    for ax in (ax_a, ax_s):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
