@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
-# One short GPU session (the device tool's 10-minute call): the D/dx 20 cylinder rows of issue #3
-# in the 10 D + 12 D x 20 D channel (blockage 0.05), then `jaxsph bench` (issue #5) on the GPU.
+# One short GPU session (the device tool's 10-minute call): the D/dx 20 cylinder runs that issue #3
+# still lacks in the 10 D + 12 D x 20 D channel (blockage 0.05): St with pseudo no-slip (the proper
+# rows were run on the CPU), then `jaxsph bench` (issue #5) on the GPU.
 #
 # A 2 D/U timing run first measures the seconds per step; each later stage runs only if its
 # projected time fits what is left of BUDGET_S, so a stage is never killed half-way (a killed
 # run returns nothing). Results land flat in $OUT (at most 8 files come back from the device):
-# device.txt, log.txt, re150.json, re60.json, re80.json, bench.json, bench.md (Re 100 runs on the
-# CPU).
+# device.txt, log.txt, pseudo_re100.json, pseudo_re60.json, pseudo_re150.json, bench.json,
+# bench.md.
 #
 #   bash experiments/device_session.sh               # on the device, from the repository root
 #   DRY=1 OUT=/tmp/dry bash experiments/device_session.sh   # CPU rehearsal: D/dx 4, t/10, bench 2,500
@@ -29,10 +30,12 @@ left() { echo $((BUDGET_S - ($(date +%s) - START))); }
   python3 -c "import jax; print('jax', jax.__version__, jax.devices())"; } > "$OUT/device.txt"
 cat "$OUT/device.txt"
 
-# cylinder RE T_END WINDOW NAME: run it if its projected time fits, copy its summary to NAME.json
+# cylinder RE T_END WINDOW NAME [--set K=V ...]: run it if its projected time fits, copy its
+# summary to NAME.json
 seconds_per_unit_time=""
 cylinder() {
   local re=$1 t_end=$2 window=$3 name=$4 need
+  shift 4
   t_end=$(python3 -c "print($t_end / $SCALE)")
   window=$(python3 -c "print($window / $SCALE)")
   need=$(python3 -c "print(int(${seconds_per_unit_time:-0} * $t_end * 1.15 + 30))")
@@ -42,7 +45,7 @@ cylinder() {
   fi
   echo "run $name (Re $re, t_end $t_end, projected ${need} s, $(left) s left)"
   python3 -m jaxsph run cylinder "${CHANNEL[@]}" --set re="$re" --set t_end="$t_end" \
-    --set average_window="$window" --out "$WORK/$name" --quiet
+    --set average_window="$window" "$@" --out "$WORK/$name" --quiet
   cp "$WORK/$name/summary.json" "$OUT/$name.json"
   python3 - "$OUT/$name.json" <<'EOF'
 import json, sys
@@ -63,9 +66,10 @@ echo "timing: ${seconds_per_unit_time} s per D/U"
 
 # shedding triggered by the rotation pulse (docs/cylinder.md, "Triggering the shedding"): t_end 45, the
 # last 20 D/U averaged (within 0.5 % of t = 30-60 at D/dx 10), instead of 100 and 40
-cylinder 150 45 20 re150    # St: -4.3 % at D/dx 10 (Williamson 0.1834)
-cylinder 60 45 20 re60      # St: +2.6 % at D/dx 10 (Williamson 0.1358)
-cylinder 80 45 20 re80      # St: -0.3 % at D/dx 10 (Williamson 0.1528)
+# pseudo no-slip at D/dx 10: St +1.9 / +5.9 / -1.0 % (proper at D/dx 20: +1.0 / +3.4 / -0.8 %)
+cylinder 100 45 20 pseudo_re100 --set no_slip=pseudo
+cylinder 60 45 20 pseudo_re60 --set no_slip=pseudo
+cylinder 150 45 20 pseudo_re150 --set no_slip=pseudo
 
 if (( $(left) > 90 )); then
   timeout $(($(left) - 10)) python3 -m jaxsph bench --n $BENCH_N \
