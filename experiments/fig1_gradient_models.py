@@ -74,7 +74,7 @@ def plot(finals, base, path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(finals), 1, figsize=(9, 3.2 * len(finals)))
+    fig, axes = plt.subplots(len(finals), 1, figsize=(6.0, 3.7 * len(finals)))
     for ax, (label, state) in zip(np.atleast_1d(axes), finals.items(), strict=True):
         kind = np.asarray(state.kind)
         fluid = kind == Kind.FLUID
