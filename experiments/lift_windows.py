@@ -30,6 +30,19 @@ from jaxsph.io import read_history
 from jaxsph.scenes.cylinder import FORCE_SCALE, force_coefficients
 
 
+def lift_and_envelope(history: dict, force_filter: float = 1.0):
+    """Filtered Cl and Cd of a cylinder run's ``history`` (as its metrics filter them), the
+    Strouhal number of the record's second half and the lift envelope A(t) at it."""
+    t = history["time"]
+    cd_p, cd_v, cl = force_coefficients(
+        history, dt=float(t[1] - t[0]), force_filter=force_filter, scale=FORCE_SCALE
+    )
+    cl = np.asarray(cl)
+    half = t > 0.5 * (t[0] + t[-1])
+    st = float(strouhal_number(t[half], cl[half]))
+    return cl, np.asarray(cd_p + cd_v), st, np.asarray(lift_envelope(t, cl, st))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run", type=pathlib.Path, help="run folder (with history.h5)")
@@ -39,14 +52,9 @@ def main() -> None:
     args = parser.parse_args()
     history = read_history(args.run / "history.h5")
     t = history["time"]
-    cd_p, cd_v, cl = force_coefficients(
-        history, dt=float(t[1] - t[0]), force_filter=args.force_filter, scale=FORCE_SCALE
-    )
-    cl, cd = np.asarray(cl), np.asarray(cd_p + cd_v)
+    cl, cd, _, envelope = lift_and_envelope(history, args.force_filter)
     n = int(np.ceil((t[-1] - t[0]) / args.window - 1e-9))
     edges = np.maximum(t[-1] - args.window * np.arange(n, -1, -1), t[0] - (t[1] - t[0]))
-    half = t > 0.5 * (t[0] + t[-1])
-    envelope = np.asarray(lift_envelope(t, cl, float(strouhal_number(t[half], cl[half]))))
     log_a = np.log(envelope)
     print(
         "| t | Cl mean | Cl amplitude | Cl rms | St | Cd mean | A | d ln A / dt |\n"

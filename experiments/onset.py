@@ -5,10 +5,11 @@ Runs one vmapped sweep of kicked cylinder runs over Re (``jaxsph.sweep.sweep``; 
 rotation pulse of the body, starts the shedding mode at a finite amplitude instead of waiting
 for round-off to grow), or reads a finished ``jaxsph sweep cylinder`` folder (``--from-sweep``).
 For each member: the envelope A(t) of the lift at its shedding frequency
-(``diagnostics.lift_envelope``) and its growth rate d ln A / dt over the analysis window. With
-the Stuart-Landau amplitude equation, d ln A / dt = sigma - l A^2, the linear growth rate is
-sigma = d ln A / dt + l <A^2>, and Re_c is the zero of the straight line sigma(Re) (sigma is
-linear in Re - Re_c near the onset). l >= 0 (a supercritical Hopf bifurcation), so:
+(``diagnostics.lift_envelope``, as ``lift_windows.py`` computes it) and its growth rate
+d ln A / dt over the analysis window. With the Stuart-Landau amplitude equation,
+d ln A / dt = sigma - l A^2, the linear growth rate is sigma = d ln A / dt + l <A^2>, and Re_c
+is the zero of the straight line sigma(Re) (sigma is linear in Re - Re_c near the onset).
+l >= 0 (a supercritical Hopf bifurcation), so:
 
 - a member whose envelope grows (d ln A / dt > 0) is above Re_c, whatever l is;
 - l = 0 gives sigma = d ln A / dt, the lowest sigma, so its line's zero is an upper bound of Re_c;
@@ -35,11 +36,10 @@ import pathlib
 import time
 
 import numpy as np
+from lift_windows import lift_and_envelope  # experiments/, the script's own folder
 
 from jaxsph import sweep
-from jaxsph.diagnostics import lift_envelope, strouhal_number
 from jaxsph.io import read_history
-from jaxsph.scenes.cylinder import FORCE_SCALE, force_coefficients
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 FULL = {"resolution": 10, "upstream": 10.0, "downstream": 12.0, "width": 20.0}
@@ -50,13 +50,7 @@ def growth(re: float, history: dict, window: tuple[float, float], landau_l: list
     """St, mean envelope, <A^2> and d ln A / dt over ``window`` of one member's lift, and
     sigma = d ln A / dt + l <A^2> for each l."""
     t = history["time"]
-    _, _, cl = force_coefficients(
-        history, dt=float(t[1] - t[0]), force_filter=1.0, scale=FORCE_SCALE
-    )
-    cl = np.asarray(cl)
-    half = t > 0.5 * (t[0] + t[-1])
-    st = float(strouhal_number(t[half], cl[half]))
-    envelope = np.asarray(lift_envelope(t, cl, st))
+    _, _, st, envelope = lift_and_envelope(history)
     sel = (t >= window[0]) & (t <= window[1])
     if sel.sum() < 3:
         raise SystemExit(f"--window {window[0]} {window[1]}: fewer than 3 samples in the run")
