@@ -15,17 +15,18 @@ semi-definite. Rows that are not unknowns (inactive slots; wall and inflow parti
 step leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are
 the identity with zero right-hand side. Dirichlet particles (the outflow buffer's reference
 pressure 0) are identity rows too; their couplings move to the right-hand side. Without any
-Dirichlet particle (periodic or closed boxes) the
-constant null space is removed by adding ``eps * 1 1^T / n`` over the unknowns and projecting
-the source to zero mean: the regularised operator is SPD and its solution is the zero-mean
-solution of the singular one.
+Dirichlet particle (periodic or closed boxes) the source is projected to zero mean and the
+pressure is the zero-mean solution of the singular, consistent system.
 
 ``cg`` reports nothing about convergence (``info`` is None), so the true relative residual
 ``|b - A p| / |b|`` is computed after the solve and returned. Warm start: previous pressure.
-Preconditioner: Jacobi, or one aggregation multigrid V-cycle on the cell-list grids
+Preconditioner: Jacobi, solved as plain CG on the symmetrically scaled system
+(``jacobi_scaled_solve``), or one aggregation multigrid V-cycle on the cell-list grids
 (``multigrid``; far fewer iterations where the domain is long in units of dx, e.g. the
-cylinder's channel). Reverse mode differentiates through the solve by the adjoint CG solve
-(``lax.custom_linear_solve``), which is exact because the operator is symmetric.
+cylinder's channel), whose operator carries a rank-one gauge term ``eps 1 1^T / n`` over the
+unknowns instead, so that it is SPD. Reverse mode differentiates through the solve by the
+adjoint CG solve (``lax.custom_linear_solve``), which is exact because the operator is
+symmetric.
 """
 
 from __future__ import annotations
@@ -39,6 +40,24 @@ from jaxsph import multigrid
 from jaxsph.operators import Pairs
 
 
+def pair_couplings(
+    pairs: Pairs,
+    laplacian_coeff: Float[Array, "n k"],
+    volume: Float[Array, " n"],
+    unknown: Bool[Array, " n"],
+    fixed: Bool[Array, " n"] | None,
+):
+    """(a_ij, the couplings to unknown neighbours, diagonal) of the PPE operator A over the
+    unknown rows, without the gauge term: ``(A x)_i = d_i x_i - sum_j a_ij x_j`` with
+    ``d_i = sum_j a_ij`` over unknown and ``fixed`` neighbours (0 on other rows)."""
+    a_ij = jnp.where(pairs.mask, -volume[:, None] * laplacian_coeff, 0.0)
+    a_ij = jnp.where(unknown[:, None], a_ij, 0.0)
+    to_unknown = jnp.where(pairs.gather(unknown), a_ij, 0.0)
+    coupled = unknown if fixed is None else unknown | fixed
+    diagonal = jnp.sum(jnp.where(pairs.gather(coupled), a_ij, 0.0), axis=1)
+    return a_ij, to_unknown, diagonal
+
+
 def poisson_operator(
     pairs: Pairs,
     laplacian_coeff: Float[Array, "n k"],
@@ -47,7 +66,8 @@ def poisson_operator(
     fixed: Bool[Array, " n"] | None,
 ):
     """Return (matvec, diagonal, a_ij, to_unknown) of the SPD PPE operator A over the unknown
-    rows (``to_unknown``: the couplings a_ij to unknown neighbours).
+    rows (``to_unknown``: the couplings a_ij to unknown neighbours), with the rank-one gauge
+    term where there is no Dirichlet row.
 
     Args:
         pairs: neighbour pairs.
@@ -57,11 +77,7 @@ def poisson_operator(
         fixed: Dirichlet particles (their couplings add to the diagonal; their values go to
             the right-hand side), or None: then the constant null space is removed.
     """
-    a_ij = jnp.where(pairs.mask, -volume[:, None] * laplacian_coeff, 0.0)
-    a_ij = jnp.where(unknown[:, None], a_ij, 0.0)
-    to_unknown = jnp.where(pairs.gather(unknown), a_ij, 0.0)
-    coupled = unknown if fixed is None else unknown | fixed
-    diagonal = jnp.sum(jnp.where(pairs.gather(coupled), a_ij, 0.0), axis=1)
+    a_ij, to_unknown, diagonal = pair_couplings(pairs, laplacian_coeff, volume, unknown, fixed)
     n_unknown = jnp.maximum(jnp.sum(unknown), 1)
     eps = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown  # mean diagonal
     gauge = fixed is None
@@ -121,30 +137,69 @@ def solve_pressure(
         (pressure, true relative residual |b - A p| / |b|); fixed rows keep their value,
         other non-unknown rows are 0.
     """
+    if grid is None:
+        return jacobi_scaled_solve(
+            pairs, laplacian_coeff, volume, source, unknown, x0, tol, maxiter, fixed
+        )
     matvec, diagonal, a_ij, to_unknown = poisson_operator(
         pairs, laplacian_coeff, volume, unknown, fixed
     )
-    b = jnp.where(unknown, -volume * source, 0.0)
-    if fixed is None:
-        n_rows = jnp.maximum(jnp.sum(unknown), 1)
-        b = jnp.where(unknown, b - jnp.sum(b) / n_rows, 0.0)
-        x0 = jnp.where(unknown, x0, 0.0)
-    else:
-        p_fixed = jnp.where(fixed, x0, 0.0)
-        b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
-        x0 = jnp.where(unknown, x0, 0.0)
-    if grid is None:
-        inverse = 1.0 / diagonal  # divide once per solve, multiply in every iteration
-        precondition = lambda r: r * inverse  # noqa: E731
-    else:
-        precondition = multigrid.v_cycle_preconditioner(
-            grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
-        )
+    b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, unknown, x0, fixed)
+    precondition = multigrid.v_cycle_preconditioner(
+        grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
+    )
     x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
     residual = relative_residual(matvec, x, b)
     if fixed is not None:
         x = jnp.where(fixed, p_fixed, x)
     return x, residual
+
+
+def right_hand_side(pairs: Pairs, a_ij, volume, source, rows, x0, fixed):
+    """(b, warm start, Dirichlet values) of ``A p = b = -V source`` on ``rows``: without a
+    Dirichlet row b is projected to zero mean over ``rows`` (the range of the singular
+    operator); with them their couplings move to b."""
+    b = jnp.where(rows, -volume * source, 0.0)
+    if fixed is None:
+        n_rows = jnp.maximum(jnp.sum(rows), 1)
+        return jnp.where(rows, b - jnp.sum(b) / n_rows, 0.0), jnp.where(rows, x0, 0.0), None
+    p_fixed = jnp.where(fixed, x0, 0.0)
+    b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(p_fixed), 1)
+    return b, jnp.where(rows, x0, 0.0), p_fixed
+
+
+def jacobi_scaled_solve(
+    pairs: Pairs, laplacian_coeff, volume, source, unknown, x0, tol, maxiter, fixed
+):
+    """Jacobi-preconditioned CG as plain CG on the symmetrically scaled system
+    ``(S A S) y = S b``, ``S = D^-1/2``, ``p = S y`` (the same Krylov iterates; Saad 2003,
+    Sec. 9.2): S A S has unit diagonal, so each iteration skips the preconditioner's pass
+    and the separate r . r of the stop test (CG tests r . r = r . z). Without Dirichlet rows
+    the singular, consistent system is solved as it is (CG stays in the range of S A S, to
+    which S b belongs) and p is then shifted to zero mean over the unknowns, instead of a
+    rank-one gauge term in every matvec. Rows without any coupling (a particle with no
+    unknown or Dirichlet neighbour) are left out: p = 0 there.
+    """
+    a_ij, to_unknown, diagonal = pair_couplings(pairs, laplacian_coeff, volume, unknown, fixed)
+    rows = unknown & (diagonal > 0)
+    root = jnp.sqrt(jnp.where(rows, diagonal, 1.0))
+    scale = jnp.where(rows, 1.0 / root, 0.0)
+    coupling = scale[:, None] * to_unknown * pairs.gather(scale)
+    b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, rows, x0, fixed)
+
+    def matvec(y):
+        return y - jnp.sum(coupling * y[pairs.index], axis=1)
+
+    y, _ = jsl.cg(matvec, scale * b, x0=root * x0, tol=tol, atol=0.0, maxiter=maxiter)
+    # |b - A p| = |S^-1 (S b - S A S y)| on the solved rows
+    b_norm = jnp.linalg.norm(b)
+    r_norm = jnp.linalg.norm(root * (scale * b - matvec(y)))
+    residual = jnp.where(b_norm > 0, r_norm / jnp.where(b_norm > 0, b_norm, 1.0), 0.0)
+    p = scale * y
+    if fixed is None:
+        mean = jnp.sum(jnp.where(unknown, p, 0.0)) / jnp.maximum(jnp.sum(unknown), 1)
+        return jnp.where(unknown, p - mean, 0.0), residual
+    return jnp.where(fixed, p_fixed, p), residual
 
 
 def relative_residual(matvec, x: Array, b: Array) -> Float[Array, ""]:

@@ -2,6 +2,7 @@
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import pytest
 from ppe_problem import jittered_ppe
 
@@ -82,3 +83,33 @@ def test_projection_reduces_divergence(cavity_geometry):
     total = float(jnp.sum(jnp.where(unknown, p_fluid, 0.0)))
     assert abs(total) < 1e-8 * float(jnp.sum(jnp.abs(p_fluid)))
     assert bool(jnp.all(jnp.where(state.active, True, p == 0.0)))
+
+
+@pytest.mark.parametrize("dirichlet", [False, True])
+def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
+    """The Jacobi path (plain CG on D^-1/2 A D^-1/2, no gauge term in its matvec) gives the
+    solution of the dense regularised system: the zero-mean one without Dirichlet rows, the
+    unique one with the top wall's particles as Dirichlet rows at p = 0.5."""
+    scene, state, pairs, volume, coeff = cavity_geometry
+    unknown = state.is_fluid
+    top = state.is_wall & (state.position[:, 1] > 0.5)
+    fixed = top if dirichlet else None
+    x = state.position
+    source = jnp.where(unknown, 1e3 * jnp.sin(7.0 * x[:, 0]) * jnp.cos(5.0 * x[:, 1]), 0.0)
+    x0 = jnp.where(top, 0.5, 0.0) if dirichlet else jnp.zeros_like(volume)
+    p, residual = pressure.solve_pressure(
+        pairs, coeff, volume, source, unknown=unknown, x0=x0, tol=1e-12, maxiter=5000, fixed=fixed
+    )
+    assert float(residual) <= 2e-12
+    matvec, _, a_ij, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
+    dense = jax.vmap(matvec)(jnp.eye(volume.shape[0])).T
+    b = jnp.where(unknown, -volume * source, 0.0)
+    if dirichlet:
+        b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(x0), 1)
+    else:
+        b = jnp.where(unknown, b - jnp.sum(b) / jnp.sum(unknown), 0.0)
+    expected = jnp.where(unknown, jnp.linalg.solve(dense, b), 0.0)
+    scale = float(jnp.max(jnp.abs(expected)))
+    np.testing.assert_allclose(jnp.where(unknown, p, 0.0), expected, rtol=0, atol=1e-9 * scale)
+    if dirichlet:
+        assert bool(jnp.all(jnp.where(top, p == 0.5, True)))
