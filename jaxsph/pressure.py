@@ -191,10 +191,8 @@ def jacobi_scaled_solve(
         return y - jnp.sum(coupling * y[pairs.index], axis=1)
 
     y, _ = jsl.cg(matvec, scale * b, x0=root * x0, tol=tol, atol=0.0, maxiter=maxiter)
-    # |b - A p| = |S^-1 (S b - S A S y)| on the solved rows
-    b_norm = jnp.linalg.norm(b)
-    r_norm = jnp.linalg.norm(root * (scale * b - matvec(y)))
-    residual = jnp.where(b_norm > 0, r_norm / jnp.where(b_norm > 0, b_norm, 1.0), 0.0)
+    # A p = S^-1 (S A S) y on the solved rows
+    residual = relative_residual(lambda v: root * matvec(v), y, b)
     p = scale * y
     if fixed is None:
         mean = jnp.sum(jnp.where(unknown, p, 0.0)) / jnp.maximum(jnp.sum(unknown), 1)
