@@ -150,7 +150,9 @@ def kernel_times(
         return operators.row_sum(coeff * (f[:, None] - pairs.gather(f)))
 
     x, active = state.position, state.active
-    _, diagonal, _, coupling = pressure.poisson_operator(pairs, coeff, volume, state.is_fluid, None)
+    _, diagonal, _, coupling, _ = pressure.poisson_operator(
+        pairs, coeff, volume, state.is_fluid, None
+    )
     cases = {
         "neighbor_list_ms": (lambda x, a: find_neighbors(config, x, a), x, active),
         "density_sum_ms": (density, x, neighbors, state.mass, active),

@@ -156,26 +156,35 @@ def dense_matrix(level: Level, stencil: Float[Array, "c 9"]) -> Float[Array, "c 
     return dense[:, :-1]
 
 
-def galerkin_stencils(
-    levels: tuple[Level, ...],
+def cell_couplings(
+    level: Level,
     diagonal: Float[Array, " n"],
     to_unknown: Float[Array, "n k"],
     index: Int[Array, "n k"],
     cell: Int[Array, " n"],
     unknown: Bool[Array, " n"],
+) -> Float[Array, "n 9"]:
+    """Rows of ``A P`` on the first grid: ``C[i, slot]`` couples particle i to the cell at
+    ``slot`` around its own (its diagonal on the centre, minus its couplings to the unknowns
+    in that cell); zero off ``unknown``. Every neighbour lies in that 3 x 3 block, so
+    ``(A P e)_i = sum_slot C[i, slot] e[cell around i at slot]`` without the gauge term.
+    ``cell`` is the flat cell of each unknown, the number of cells for other rows."""
+    slot = flat_cell_offsets(level.shape, level.periodic, cell[:, None], cell[index])
+    one_hot = slot[:, :, None] == jnp.arange(9)[None, None, :]
+    couplings = jnp.sum(jnp.where(one_hot, -to_unknown[:, :, None], 0.0), axis=1)
+    couplings = couplings + jnp.where(jnp.arange(9) == CENTRE, diagonal[:, None], 0.0)
+    return jnp.where(unknown[:, None], couplings, 0.0)
+
+
+def galerkin_stencils(
+    levels: tuple[Level, ...], couplings: Float[Array, "n 9"], cell: Int[Array, " n"]
 ) -> list[Float[Array, "c 9"]]:
-    """Stencils ``P^T A P`` of every level: level 1 sums each cell's rows of A, whose
-    couplings land on the slot of the neighbour's cell; coarser levels by ``coarsen``.
-    ``cell`` is the flat cell of each unknown, the number of cells for other rows (which take
-    part in no aggregate)."""
-    grid = levels[0]
-    n_cells = grid.size
-    slot = flat_cell_offsets(grid.shape, grid.periodic, cell[:, None], cell[index])
-    dest = jnp.where(unknown[:, None], cell[:, None] * 9 + slot, n_cells * 9)
-    flat = jnp.zeros(n_cells * 9 + 1, dtype=diagonal.dtype)
-    flat = flat.at[dest.ravel()].add(-to_unknown.ravel())
-    flat = flat.at[jnp.where(unknown, cell * 9 + CENTRE, n_cells * 9)].add(diagonal)
-    stencils = [flat[:-1].reshape(n_cells, 9)]
+    """Stencils ``P^T A P`` of every level: level 1 sums the rows of ``A P``
+    (``cell_couplings``) over each cell; coarser levels by ``coarsen``."""
+    n_cells = levels[0].size
+    dest = cell[:, None] * 9 + jnp.arange(9)[None, :]
+    flat = jnp.zeros(n_cells * 9 + 9, dtype=couplings.dtype).at[dest.ravel()].add(couplings.ravel())
+    stencils = [flat[:-9].reshape(n_cells, 9)]
     for level in levels[:-1]:
         stencils.append(coarsen(level, stencils[-1]))
     return stencils
@@ -188,7 +197,7 @@ def v_cycle_preconditioner(
     to_unknown: Float[Array, "n k"],
     index: Int[Array, "n k"],
     unknown: Bool[Array, " n"],
-    gauge: bool,
+    gauge_weight: Float[Array, ""] | None,
 ):
     """The V-cycle ``r -> M^-1 r`` for the PPE operator of ``pressure.poisson_operator``.
 
@@ -198,12 +207,22 @@ def v_cycle_preconditioner(
         to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
         index: [N, K] neighbour indices.
         unknown: [N] rows solved for.
-        gauge: the fine operator carries the rank-one gauge term (no Dirichlet row).
+        gauge_weight: w of the fine operator's rank-one gauge term ``w 1 1^T`` (no Dirichlet
+            row), or None.
+
+    On the particles the cycle takes one matvec: the residual after the coarse correction
+    is that before it minus ``A P e`` (``cell_couplings``, a [N, 9] pass instead of an
+    [N, K] matvec).
     """
     levels = hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
     cell = jnp.where(unknown, grid.cell, n_cells)
-    stencils = galerkin_stencils(levels, diagonal, to_unknown, index, cell, unknown)
+    couplings = cell_couplings(levels[0], diagonal, to_unknown, index, cell, unknown)
+    stencils = galerkin_stencils(levels, couplings, cell)
+    # the cells around each particle's cell (the padding cell n_cells around other rows)
+    around = jnp.asarray(np.vstack([levels[0].neighbor, np.full((1, 9), n_cells, np.int32)]))
+    around = around[cell]
+    per_cell = jnp.zeros(n_cells + 1, dtype=diagonal.dtype).at[cell].add(1.0)[:-1]
 
     def safe_diagonal(stencil):
         d = stencil[:, CENTRE]
@@ -214,7 +233,7 @@ def v_cycle_preconditioner(
     dense = dense_matrix(coarsest, top)
     empty = top[:, CENTRE] <= 0
     dense = dense + jnp.diag(jnp.where(empty, 1.0, 0.0))
-    if gauge:
+    if gauge_weight is not None:
         occupied = (~empty).astype(dense.dtype)
         eps = jnp.sum(jnp.where(empty, 0.0, top[:, CENTRE])) / jnp.maximum(jnp.sum(occupied), 1)
         dense = dense + eps * jnp.outer(occupied, occupied) / jnp.maximum(jnp.sum(occupied), 1)
@@ -239,12 +258,17 @@ def v_cycle_preconditioner(
 
     def precondition(r):
         x = jnp.where(unknown, OMEGA * r / diagonal, 0.0)
-        coarse_r = jnp.zeros(n_cells + 1, dtype=r.dtype).at[cell].add(r - matvec(x))
+        residual = materialize(jnp.where(unknown, r - matvec(x), 0.0))
+        coarse_r = jnp.zeros(n_cells + 1, dtype=r.dtype).at[cell].add(residual)
         e = materialize(jnp.concatenate([cycle(0, coarse_r[:-1]), jnp.zeros(1, dtype=r.dtype)]))
         # every gathered vector is materialised first: XLA's fusion would otherwise recompute
         # it once per gathered element (``neighbors.materialize``)
-        x = materialize(x + CORRECTION_SCALE * jnp.where(unknown, e[cell], 0.0))
-        x = jnp.where(unknown, smooth(matvec, diagonal, r, x), 0.0)
-        return jnp.where(unknown, x, r)
+        pe = jnp.where(unknown, e[cell], 0.0)
+        ape = jnp.sum(couplings * e[around], axis=1)
+        if gauge_weight is not None:  # couplings hold the gauged diagonal: w (1 1^T - I) P e
+            ape = ape + gauge_weight * (jnp.dot(per_cell, e[:-1]) - pe)
+        x = x + CORRECTION_SCALE * pe
+        residual = residual - CORRECTION_SCALE * ape
+        return jnp.where(unknown, x + OMEGA * residual / diagonal, r)
 
     return precondition

@@ -65,9 +65,10 @@ def poisson_operator(
     unknown: Bool[Array, " n"],
     fixed: Bool[Array, " n"] | None,
 ):
-    """Return (matvec, diagonal, a_ij, to_unknown) of the SPD PPE operator A over the unknown
-    rows (``to_unknown``: the couplings a_ij to unknown neighbours), with the rank-one gauge
-    term where there is no Dirichlet row.
+    """Return (matvec, diagonal, a_ij, to_unknown, gauge_weight) of the SPD PPE operator A
+    over the unknown rows (``to_unknown``: the couplings a_ij to unknown neighbours). Where
+    there is no Dirichlet row, A carries the rank-one gauge term ``w 1 1^T`` over the unknowns,
+    ``w = eps / n`` with eps the mean diagonal; ``gauge_weight`` is w, or None.
 
     Args:
         pairs: neighbour pairs.
@@ -78,20 +79,20 @@ def poisson_operator(
             the right-hand side), or None: then the constant null space is removed.
     """
     a_ij, to_unknown, diagonal = pair_couplings(pairs, laplacian_coeff, volume, unknown, fixed)
-    n_unknown = jnp.maximum(jnp.sum(unknown), 1)
-    eps = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown  # mean diagonal
-    gauge = fixed is None
-    if gauge:
-        diagonal = diagonal + eps / n_unknown
+    weight = None
+    if fixed is None:
+        n_unknown = jnp.maximum(jnp.sum(unknown), 1)
+        weight = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown**2  # mean diagonal / n
+        diagonal = diagonal + weight
     diagonal = jnp.where(unknown, diagonal, 1.0)
 
     def matvec(x):
         ax = laplacian_matvec(diagonal, to_unknown, pairs.index, x)
-        if gauge:
-            ax = ax + eps * jnp.sum(jnp.where(unknown, x, 0.0)) / n_unknown - eps / n_unknown * x
+        if weight is not None:
+            ax = ax + weight * (jnp.sum(jnp.where(unknown, x, 0.0)) - x)
         return jnp.where(unknown, ax, x)
 
-    return matvec, diagonal, a_ij, to_unknown
+    return matvec, diagonal, a_ij, to_unknown, weight
 
 
 def laplacian_matvec(
@@ -141,12 +142,12 @@ def solve_pressure(
         return jacobi_scaled_solve(
             pairs, laplacian_coeff, volume, source, unknown, x0, tol, maxiter, fixed
         )
-    matvec, diagonal, a_ij, to_unknown = poisson_operator(
+    matvec, diagonal, a_ij, to_unknown, gauge_weight = poisson_operator(
         pairs, laplacian_coeff, volume, unknown, fixed
     )
     b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, unknown, x0, fixed)
     precondition = multigrid.v_cycle_preconditioner(
-        grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
+        grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge_weight
     )
     x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
     residual = relative_residual(matvec, x, b)

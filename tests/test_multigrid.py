@@ -40,14 +40,29 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
     """stencil_l x = P_l^T A P_l x for random coarse vectors, level by level."""
     _, state, config, pairs, volume, coeff, fixed, grid = problem
     unknown = state.is_fluid
-    matvec, diagonal, _, to_unknown = pressure.poisson_operator(
+    matvec, diagonal, _, to_unknown, weight = pressure.poisson_operator(
         pairs, coeff, volume, unknown, fixed
     )
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
     cell = jnp.where(unknown, grid.cell, n_cells)
-    stencils = multigrid.galerkin_stencils(levels, diagonal, to_unknown, pairs.index, cell, unknown)
+    couplings = multigrid.cell_couplings(
+        levels[0], diagonal, to_unknown, pairs.index, cell, unknown
+    )
+    stencils = multigrid.galerkin_stencils(levels, couplings, cell)
     key = jax.random.PRNGKey(0)
+
+    # the rows of A P: (A P e)_i from the [N, 9] couplings equals the matvec of P e
+    e = jnp.concatenate([jax.random.normal(jax.random.PRNGKey(5), (n_cells,)), jnp.zeros(1)])
+    pe = jnp.where(unknown, e[cell], 0.0)
+    around = jnp.asarray(np.vstack([levels[0].neighbor, np.full((1, 9), n_cells)]))[cell]
+    ape = jnp.sum(couplings * e[around], axis=1)
+    if weight is not None:
+        ape = jnp.where(unknown, ape + weight * (jnp.sum(pe) - pe), 0.0)
+    expected_ape = jnp.where(unknown, matvec(pe), 0.0)
+    np.testing.assert_allclose(
+        ape, expected_ape, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(expected_ape)))
+    )
 
     def fine_galerkin(x_c):  # P^T A P x_c on the particles (A without the gauge's rank one)
         x = jnp.where(unknown, jnp.concatenate([x_c, jnp.zeros(1)])[cell], 0.0)
@@ -75,12 +90,12 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
 def preconditioner(problem):
     _, state, config, pairs, volume, coeff, fixed, grid = problem
     unknown = state.is_fluid
-    matvec, diagonal, _, to_unknown = pressure.poisson_operator(
+    matvec, diagonal, _, to_unknown, weight = pressure.poisson_operator(
         pairs, coeff, volume, unknown, fixed
     )
     return jax.jit(
         multigrid.v_cycle_preconditioner(
-            grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge=fixed is None
+            grid, matvec, diagonal, to_unknown, pairs.index, unknown, weight
         )
     )
 

@@ -22,7 +22,7 @@ def test_operator_is_symmetric_positive_definite(cavity_geometry):
     scene, state, pairs, volume, coeff = cavity_geometry
     unknown = state.is_fluid
     assert int(jnp.sum(~state.active)) > 0  # padded slots are part of the system
-    matvec, diagonal, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, None)
+    matvec, diagonal, _, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, None)
     keys = jax.random.split(jax.random.PRNGKey(0), 4)
     for kx, ky in (keys[:2], keys[2:]):
         x = jax.random.normal(kx, volume.shape)
@@ -101,7 +101,7 @@ def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
         pairs, coeff, volume, source, unknown=unknown, x0=x0, tol=1e-12, maxiter=5000, fixed=fixed
     )
     assert float(residual) <= 2e-12
-    matvec, _, a_ij, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
+    matvec, _, a_ij, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
     dense = jax.vmap(matvec)(jnp.eye(volume.shape[0])).T
     b = jnp.where(unknown, -volume * source, 0.0)
     if dirichlet:
