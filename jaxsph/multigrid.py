@@ -176,6 +176,34 @@ def cell_couplings(
     return jnp.where(unknown[:, None], couplings, 0.0)
 
 
+def prolonged_product(
+    level: Level,
+    couplings: Float[Array, "n 9"],
+    cell: Int[Array, " n"],
+    unknown: Bool[Array, " n"],
+    gauge_weight: Float[Array, ""] | None,
+):
+    """Return ``e -> (P e, A P e)`` on the particles for first-grid vectors ``e`` padded with
+    a zero (``e[n_cells] = 0``), A the fine operator of ``pressure.poisson_operator``:
+    ``cell_couplings`` on the cells around each particle's, plus the gauge term
+    ``w (sum of P e - P e)`` (the couplings hold the gauged diagonal)."""
+    n_cells = level.size
+    # the cells around each particle's cell (the padding cell n_cells around other rows)
+    pad = np.full((1, 9), n_cells, np.int32)
+    around = jnp.asarray(np.vstack([level.neighbor, pad]))[cell]
+    if gauge_weight is not None:
+        per_cell = jnp.zeros(n_cells + 1, dtype=couplings.dtype).at[cell].add(1.0)[:-1]
+
+    def apply(e):
+        pe = jnp.where(unknown, e[cell], 0.0)
+        ape = jnp.sum(couplings * e[around], axis=1)
+        if gauge_weight is not None:
+            ape = jnp.where(unknown, ape + gauge_weight * (jnp.dot(per_cell, e[:-1]) - pe), 0.0)
+        return pe, ape
+
+    return apply
+
+
 def galerkin_stencils(
     levels: tuple[Level, ...], couplings: Float[Array, "n 9"], cell: Int[Array, " n"]
 ) -> list[Float[Array, "c 9"]]:
@@ -219,10 +247,7 @@ def v_cycle_preconditioner(
     cell = jnp.where(unknown, grid.cell, n_cells)
     couplings = cell_couplings(levels[0], diagonal, to_unknown, index, cell, unknown)
     stencils = galerkin_stencils(levels, couplings, cell)
-    # the cells around each particle's cell (the padding cell n_cells around other rows)
-    around = jnp.asarray(np.vstack([levels[0].neighbor, np.full((1, 9), n_cells, np.int32)]))
-    around = around[cell]
-    per_cell = jnp.zeros(n_cells + 1, dtype=diagonal.dtype).at[cell].add(1.0)[:-1]
+    prolong = prolonged_product(levels[0], couplings, cell, unknown, gauge_weight)
 
     def safe_diagonal(stencil):
         d = stencil[:, CENTRE]
@@ -263,10 +288,7 @@ def v_cycle_preconditioner(
         e = materialize(jnp.concatenate([cycle(0, coarse_r[:-1]), jnp.zeros(1, dtype=r.dtype)]))
         # every gathered vector is materialised first: XLA's fusion would otherwise recompute
         # it once per gathered element (``neighbors.materialize``)
-        pe = jnp.where(unknown, e[cell], 0.0)
-        ape = jnp.sum(couplings * e[around], axis=1)
-        if gauge_weight is not None:  # couplings hold the gauged diagonal: w (1 1^T - I) P e
-            ape = ape + gauge_weight * (jnp.dot(per_cell, e[:-1]) - pe)
+        pe, ape = prolong(e)
         x = x + CORRECTION_SCALE * pe
         residual = residual - CORRECTION_SCALE * ape
         return jnp.where(unknown, x + OMEGA * residual / diagonal, r)

@@ -54,11 +54,7 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
 
     # the rows of A P: (A P e)_i from the [N, 9] couplings equals the matvec of P e
     e = jnp.concatenate([jax.random.normal(jax.random.PRNGKey(5), (n_cells,)), jnp.zeros(1)])
-    pe = jnp.where(unknown, e[cell], 0.0)
-    around = jnp.asarray(np.vstack([levels[0].neighbor, np.full((1, 9), n_cells)]))[cell]
-    ape = jnp.sum(couplings * e[around], axis=1)
-    if weight is not None:
-        ape = jnp.where(unknown, ape + weight * (jnp.sum(pe) - pe), 0.0)
+    pe, ape = multigrid.prolonged_product(levels[0], couplings, cell, unknown, weight)(e)
     expected_ape = jnp.where(unknown, matvec(pe), 0.0)
     np.testing.assert_allclose(
         ape, expected_ape, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(expected_ape)))
