@@ -250,6 +250,7 @@ def simulate(
         "capacity": scene.config.capacity,
         "max_neighbors": scene.config.max_neighbors,
         "cell_capacity": scene.config.cell_capacity,
+        "preconditioner": scene.config.preconditioner,
         "capacity_raises": raises,
         "steps": int(state.step),
         "dt": float(scene.params.dt),

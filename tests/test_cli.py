@@ -177,6 +177,7 @@ def test_small_run_summary(small_run):
     assert summary["scene"] == TGV
     assert summary["params"]["nx"] == 16 and summary["params"]["t_end"] == 0.02
     assert summary["particles"] == N_SMALL
+    assert summary["preconditioner"] == "jacobi"  # "auto" below 4,000 particles
     assert summary["steps"] >= 1
     assert summary["steps"] * summary["dt"] == pytest.approx(0.02, rel=1e-12)
     assert summary["t_end"] == pytest.approx(0.02, rel=1e-12)

@@ -172,6 +172,21 @@ def test_gradient_through_the_multigrid_solve_matches_finite_differences():
     assert abs(grad_mg - float(fd)) <= 1e-6 * abs(grad_mg)
 
 
+@pytest.mark.parametrize(
+    ("values", "expected"),
+    [
+        ({"nx": 16}, "jacobi"),  # taylor-green's default "auto", 256 particles
+        ({"nx": 64}, "multigrid"),  # 4,096 particles
+        ({"nx": 64, "preconditioner": "jacobi"}, "jacobi"),  # an explicit choice stands
+    ],
+)
+def test_auto_preconditioner_switches_to_multigrid_with_the_particle_count(values, expected):
+    from jaxsph.scenes._spec import AUTO_MULTIGRID_SLOTS
+
+    assert 16**2 < AUTO_MULTIGRID_SLOTS <= 64**2
+    assert scenes.build("taylor-green", values).config.preconditioner == expected
+
+
 def test_unknown_preconditioner_is_rejected_by_name():
     with pytest.raises(scenes.ParameterError, match="preconditioner"):
         scenes.build("cylinder", {"preconditioner": "ilu"})

@@ -17,7 +17,13 @@ SCENES: dict[str, SceneSpec] = {
         name="taylor-green",
         doc="Taylor-Green vortex in the unit periodic box (U = 1); analytic decay",
         parameters=numerics_parameters(
-            nx=50, nx_min=8, re=100.0, t_end=1.0, shifting=True, no_slip=False
+            nx=50,
+            nx_min=8,
+            re=100.0,
+            t_end=1.0,
+            shifting=True,
+            no_slip=False,
+            preconditioner="auto",
         ),
         build=taylor_green.build,
     ),

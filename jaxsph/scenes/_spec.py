@@ -28,6 +28,11 @@ from jaxsph.state import (
 
 VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
 CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
+# preconditioner "auto": the multigrid V-cycle from this many particle slots, Jacobi below. Whole
+# TGV runs to t = 1 (jaxsph run taylor-green --set preconditioner=P, docs/speed.md): multigrid /
+# Jacobi 1.03-1.05x at nx 50 (2,500), 0.87-0.93x at nx 70 (4,900), 0.72x at nx 100
+AUTO_MULTIGRID_SLOTS = 4_000
+PRECONDITIONER_CHOICES = ("auto", *PRECONDITIONERS)
 
 
 # Numerical presets along the measured speed-accuracy trade (experiments/pareto.py;
@@ -192,9 +197,10 @@ def numerics_parameters(
         Parameter(
             "preconditioner",
             preconditioner,
-            "PPE preconditioner (multigrid: one V-cycle on the cell grids)",
+            f"PPE preconditioner (multigrid: one V-cycle on the cell grids; auto: multigrid "
+            f"from {AUTO_MULTIGRID_SLOTS:,} particles)",
             str,
-            choices=PRECONDITIONERS,
+            choices=PRECONDITIONER_CHOICES,
         ),
         Parameter(
             "max_neighbors",
@@ -403,11 +409,20 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         shifting_order=values["shifting_order"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
-        preconditioner=values["preconditioner"],
+        preconditioner=resolve_preconditioner(values["preconditioner"], capacity),
         precision=values["precision"],
         max_density_error=values["max_density_error"],
         **kwargs,
     )
+
+
+def resolve_preconditioner(choice: str, capacity: int) -> str:
+    """The PPE preconditioner of ``Config``: ``choice``, or for "auto" multigrid from
+    ``AUTO_MULTIGRID_SLOTS`` particle slots on (Jacobi-CG's iterations grow like the particles
+    per side once the lattice has disordered; the V-cycle's do not) and Jacobi below."""
+    if choice != "auto":
+        return choice
+    return "multigrid" if capacity >= AUTO_MULTIGRID_SLOTS else "jacobi"
 
 
 def lattice(nx: int, ny: int, dx: float, origin=(0.0, 0.0)) -> np.ndarray:
