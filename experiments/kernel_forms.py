@@ -119,7 +119,7 @@ def main() -> None:
 
     built = bench.build("taylor-green", args.n, "float64")
     config, params = built.config, built.params
-    state, _, _ = jax.jit(lambda s: rollout(config, s, params, bench.WARM_STEPS))(built.state)
+    state, _, _ = jax.jit(lambda s: rollout(config, s, params, bench.TIMED_STEPS))(built.state)
     x, nbrs = state.position, find_neighbors(config, state.position, state.active)
     args_lap = (x, nbrs, state.mass / state.density, state.pressure)
     forms = laplacian_forms(config)

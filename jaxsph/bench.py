@@ -1,11 +1,14 @@
 """Benchmark harness: time per ISPH step, split by phase, per particle count and precision.
 
 ``bench_case(scene, n, precision)`` builds the scene at about ``n`` particles (taylor-green:
-nx = sqrt(n); cylinder: the resolution that gives about n) and runs 10 warm-up steps so the
-state is mid-run (warm-started CG, shifted lattice). Then:
+nx = sqrt(n); cylinder: the resolution that gives about n) and runs ``warm_steps`` (default
+100) steps first, so that the state is mid-run: a warm-started CG on a disordered lattice.
+(Jacobi-CG's iterations grow with the disorder: TGV at N = 40,000 cost 123 ms per step over
+steps 10-19 and 218 over steps 100-109, docs/speed.md; a bench of the first steps understates
+what a run costs.) Then:
 
 * ``step_ms``: the whole step, a 10-step rollout / 10, median of ``repeats`` calls (what a run
-  costs; compile time excluded, reported apart);
+  costs at that state; compile time excluded, reported apart);
 * the split of that fused step by phase, from a ``jax.profiler`` trace (``phase_times``):
   ``neighbors_ms`` (cell list, neighbour array), ``shifting_ms`` (when the scene shifts),
   ``ppe_ms`` (the step's CG solve, its preconditioner included), ``boundaries_ms`` (buffers,
@@ -48,7 +51,8 @@ from jaxsph.integrate import (
 from jaxsph.neighbors import find_neighbors
 from jaxsph.state import Kind
 
-WARM_STEPS = 10
+TIMED_STEPS = 10  # steps of the compiled rollout that is timed
+WARM_STEPS = 100
 SCENES = ("taylor-green", "cylinder")
 # the jax.named_scope of the step's phases (neighbors.find_neighbors, integrate.shift_particles,
 # pressure.solve_pressure, the boundary and diagnostic functions); the rest is "operators"
@@ -104,7 +108,7 @@ def instruction_phases(hlo_text: str) -> dict[str, tuple[str, str]]:
 
 
 def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
-    """Seconds per step in each phase of the fused rollout ``compiled(state)`` (``WARM_STEPS``
+    """Seconds per step in each phase of the fused rollout ``compiled(state)`` (``TIMED_STEPS``
     steps): a ``jax.profiler`` trace of ``repeats`` calls, each XLA thunk's duration credited
     to its instruction's phase (``instruction_phases``). Control-flow thunks (while,
     conditional, call) contain others and are skipped. Thunks on the two threads can overlap,
@@ -121,7 +125,7 @@ def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
     for event in events:
         opcode, phase = phase_of.get(event.get("name"), (None, None))
         if event.get("ph") == "X" and phase and opcode not in ("while", "conditional", "call"):
-            totals[phase] += event["dur"] * 1e-6 / (repeats * WARM_STEPS)
+            totals[phase] += event["dur"] * 1e-6 / (repeats * TIMED_STEPS)
     return totals
 
 
@@ -187,18 +191,27 @@ def build(scene: str, n: int, precision: str, overrides: dict | None = None):
 
 
 def bench_case(
-    scene: str, n: int, precision: str, *, repeats: int = 5, overrides: dict | None = None
+    scene: str,
+    n: int,
+    precision: str,
+    *,
+    repeats: int = 5,
+    warm_steps: int = WARM_STEPS,
+    overrides: dict | None = None,
 ) -> dict:
-    """One row of the benchmark table (see the module docstring)."""
+    """One row of the benchmark table (see the module docstring); ``warm_steps`` is rounded
+    up to a multiple of ``TIMED_STEPS``."""
     built = build(scene, n, precision, overrides)
     config, params = built.config, built.params
-    run = jax.jit(lambda s: rollout(config, s, params, WARM_STEPS))
+    run = jax.jit(lambda s: rollout(config, s, params, TIMED_STEPS))
     t0 = time.perf_counter()
     compiled = run.lower(built.state).compile()
     compile_s = time.perf_counter() - t0
     memory = compiled.memory_analysis()
-    state, _, _ = compiled(built.state)
-    step_s = median_time(compiled, state, repeats=repeats) / WARM_STEPS
+    state = built.state
+    for _ in range(-(-warm_steps // TIMED_STEPS)):
+        state, _, _ = compiled(state)
+    step_s = median_time(compiled, state, repeats=repeats) / TIMED_STEPS
 
     phases = phase_times(compiled, state, repeats=repeats)
     _, history, _ = compiled(state)
@@ -237,6 +250,8 @@ def bench_case(
         "scene": scene,
         "particles": particles,
         "precision": precision,
+        "warm_steps": int(state.step),
+        "preconditioner": config.preconditioner,
         "gradient_model": config.gradient_model,
         "corrected": uses_correction(config),
         "cg_tol": config.cg_tol,

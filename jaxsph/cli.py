@@ -211,6 +211,10 @@ def cmd_bench(args) -> int:
             raise ParameterError(f"--n must be in [64, 10000000]; got {n}")
     if not 1 <= args.repeats <= 1000:
         raise ParameterError(f"--repeats must be in [1, 1000]; got {args.repeats}")
+    if args.warm_steps is None:
+        args.warm_steps = bench.WARM_STEPS
+    if not 0 <= args.warm_steps <= 100_000:
+        raise ParameterError(f"--warm-steps must be in [0, 100000]; got {args.warm_steps}")
     overrides = overrides_of(args)
     for precision in args.precision:  # validate every case before the first compiles
         bench.build(args.scene, args.n[0], precision, overrides)
@@ -221,7 +225,12 @@ def cmd_bench(args) -> int:
         for precision in args.precision:
             rows.append(
                 bench.bench_case(
-                    args.scene, n, precision, repeats=args.repeats, overrides=overrides
+                    args.scene,
+                    n,
+                    precision,
+                    repeats=args.repeats,
+                    warm_steps=args.warm_steps,
+                    overrides=overrides,
                 )
             )
             print(bench.markdown_table(rows[-1:]).splitlines()[-1], flush=True)
@@ -298,6 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--precision", nargs="+", default=["float64", "float32"], choices=("float64", "float32")
     )
     bnc.add_argument("--repeats", type=int, default=5, help="timed calls per figure (median)")
+    bnc.add_argument(
+        "--warm-steps",
+        type=int,
+        help="steps run before the timing, so the lattice has disordered (default 100)",
+    )
     bnc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     bnc.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
     bnc.add_argument("--out", help="output folder (default runs/bench)")

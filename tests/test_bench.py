@@ -11,11 +11,16 @@ from jaxsph.cli import EXIT_BAD_INPUT, main
 def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     out = tmp_path / "bench"
     assert (
-        main(["bench", "--n", "144", "--precision", "float64", "--repeats", "1", "--out", str(out)])
+        main(
+            ["bench", "--n", "144", "--precision", "float64", "--repeats", "1"]
+            + ["--warm-steps", "15", "--out", str(out)]
+        )
         == 0
     )
     (row,) = json.loads((out / "bench.json").read_text())
     assert row["particles"] == 144 and row["precision"] == "float64"
+    assert row["warm_steps"] == 20  # rounded up to whole 10-step rollouts
+    assert row["preconditioner"] == "jacobi"  # taylor-green's "auto" at 144 particles
     # every phase of the fused step is found in the profiler trace (TGV: no boundaries)
     for key in ("step_ms", "neighbors_ms", "operators_ms", "ppe_ms", "shifting_ms", "compile_s"):
         assert row[key] > 0, key
@@ -40,6 +45,7 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
         (["--n", "10"], "--n must be in"),
         (["--scene", "poiseuille"], "--scene must be one of"),
         (["--repeats", "0"], "--repeats must be in"),
+        (["--warm-steps", "-1"], "--warm-steps must be in"),
         (["--set", "kernel=gauss"], "parameter 'kernel' must be"),
     ],
 )
