@@ -230,8 +230,11 @@ def test_vorticity_of_the_taylor_green_field_converges_at_second_order():
 def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
     """TGV Re 100, nx 32, shifting on, cfl 0.25, t = 2: the first-order Taylor transfer of
     the shifted velocities drops |dr|^2/4 lap u every step, a negative viscosity, so the
-    vortex decays too slowly; the second-order transfer removes most of that error
-    (measured: max-speed error 1.6 % -> 0.54 %, kinetic energy 1.1 % -> 0.67 %)."""
+    vortex decays too slowly; the second-order transfer removes much of that error. The
+    kinetic energy (an integral) is the robust measure: error 1.09-1.12 % -> 0.72-0.78 % with
+    cg_tol 1e-8, 1e-9, 1e-10 (jax 0.10.2). The max speed, a maximum over a disordered field,
+    scatters with round-off: 1.16-1.49 % -> 0.27-0.63 % over the same three runs (ratio
+    0.18-0.55)."""
     errors = {}
     for order in (1, 2):
         overrides = {"nx": 32, "t_end": 2.0, "shifting": True, "shifting_order": order}
@@ -239,5 +242,5 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
         assert result.summary["status"] == "ok"
         errors[order] = result.summary["metrics"]
     print({order: {k: f"{v:.2e}" for k, v in m.items()} for order, m in errors.items()})
-    assert errors[2]["u_max_rel_error"] < 0.5 * errors[1]["u_max_rel_error"]
     assert errors[2]["kinetic_energy_rel_error"] < 0.8 * errors[1]["kinetic_energy_rel_error"]
+    assert errors[2]["u_max_rel_error"] < 0.75 * errors[1]["u_max_rel_error"]
