@@ -8,8 +8,8 @@ are Galerkin, ``A_{l+1} = P^T A_l P``: since every neighbour lies in the 3 x 3 b
 particle's cell, each coarse operator is a nine-point stencil on its grid.
 
 The preconditioner is one symmetric V(1,1) cycle from a zero guess: damped Jacobi
-(``OMEGA`` = 2/3) before and after the coarse correction on every level, each coarse
-correction over-corrected by ``CORRECTION_SCALE`` = 1.5, and a dense Cholesky solve on the
+(``OMEGA`` = 0.9) before and after the coarse correction on every level, each coarse
+correction over-corrected by ``CORRECTION_SCALE`` = 1.7, and a dense Cholesky solve on the
 coarsest. It is a fixed symmetric positive-definite linear map, so
 plain preconditioned CG applies (e.g. Vanek, Mandel & Brezina 1996 for aggregation; Saad,
 Iterative Methods for Sparse Linear Systems, 2003, Sec. 13). Where the fine operator has no
@@ -29,7 +29,14 @@ from jaxtyping import Array, Bool, Float, Int
 
 from jaxsph.neighbors import materialize
 
-OMEGA = 2.0 / 3.0  # Jacobi damping: omega * max eig(D^-1 A) <= 4/3 < 2 for these operators
+# Jacobi damping. Every level's operator is a weighted graph Laplacian (the Galerkin products of
+# one stay one), so the eigenvalues of D^-1 A lie in [0, 2] and omega * max eig <= 1.8 < 2: the
+# smoother contracts in the energy norm and the V(1,1) cycle stays SPD. As a preconditioner
+# (not a solver) a larger omega than the smoothing-optimal 2/3 pays: PCG iterations to 1e-8 on
+# developed states (100 steps in), omega 2/3 / 0.75 / 0.85 / 0.9 with the scale below 1.7:
+# TGV N = 40,000 21 / 18 / 17 / 15, the cylinder's 10 D + 12 D x 20 D channel (46,956)
+# 23 / 21 / 19 / 18; with the earlier (2/3, 1.5) 23 and 24.
+OMEGA = 0.9
 # Coarsening stops at or below this many cells (dense Cholesky there). Below 128 rows,
 # OpenBLAS's dpotrf/spotrf (which jaxlib's CPU Cholesky calls, through scipy) factor on one
 # thread on any core count (interface/lapack/potrf.c: threads = min(cores, n / 64) in double);
@@ -46,8 +53,10 @@ COARSEST_CELLS = 127
 # two-level cycle stays SPD; the nested cycle is checked by the tests. Cold-start iterations
 # to 1e-8 on the jittered test problems, scale 1.0 / 1.3 / 1.5 / 1.7 / 2.0: about
 # 33 / 27 / 25 / 25 / 26 in the cylinder channel; cavity 25 -> 21, periodic 23 -> 20 (1.0 ->
-# 1.5). The default cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step.
-CORRECTION_SCALE = 1.5
+# 1.5). The default cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step. With OMEGA 0.9
+# on the developed states above, scale 1.5 / 1.7 / 1.9: TGV 17 / 15 / 14, cylinder 20 / 18 / 18
+# (1.7 keeps a margin below 2 for the inexact nested cycle).
+CORRECTION_SCALE = 1.7
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
 
