@@ -3,9 +3,9 @@
 ``bench_case(scene, n, precision)`` builds the scene at about ``n`` particles (taylor-green:
 nx = sqrt(n); cylinder: the resolution that gives about n) and runs ``warm_steps`` (default
 100) steps first, so that the state is mid-run: a warm-started CG on a disordered lattice.
-(Jacobi-CG's iterations grow with the disorder: TGV at N = 40,000 cost 123 ms per step over
-steps 10-19 and 218 over steps 100-109, docs/speed.md; a bench of the first steps understates
-what a run costs.) Then:
+(Jacobi-CG's iterations grow with the disorder: TGV at N = 40,000 with Jacobi cost 123 ms
+per step over steps 10-19 and 218 over steps 100-109, docs/speed.md; a bench of the first
+steps understates what a run costs.) Then:
 
 * ``step_ms``: the whole step, a 10-step rollout / 10, median of ``repeats`` calls (what a run
   costs at that state; compile time excluded, reported apart);

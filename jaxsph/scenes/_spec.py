@@ -418,8 +418,8 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
 
 def resolve_preconditioner(choice: str, capacity: int) -> str:
     """The PPE preconditioner of ``Config``: ``choice``, or for "auto" multigrid from
-    ``AUTO_MULTIGRID_SLOTS`` particle slots on (Jacobi-CG's iterations grow like the particles
-    per side once the lattice has disordered; the V-cycle's do not) and Jacobi below."""
+    ``AUTO_MULTIGRID_SLOTS`` particle slots on (Jacobi-CG's iterations grow as the lattice
+    disorders, the V-cycle's hardly: docs/speed.md) and Jacobi below."""
     if choice != "auto":
         return choice
     return "multigrid" if capacity >= AUTO_MULTIGRID_SLOTS else "jacobi"
