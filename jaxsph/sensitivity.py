@@ -273,16 +273,19 @@ def calibrate(
     wrt,
     *,
     start: dict | None = None,
-    learning_rate: float = 0.05,
+    learning_rate: float | None = None,
     iterations: int = 50,
     tolerance: float = 1e-4,
     checkpoint: str = "nested",
 ) -> dict:
-    """Find parameters ``wrt`` for which output ``of`` equals ``target`` (optax Adam).
+    """Find parameters ``wrt`` for which output ``of`` equals ``target`` (optax L-BFGS).
 
     Minimises ``(f(theta) / target - 1)^2`` over ``log theta`` (the parameters stay positive
-    and the step is relative), from ``start`` (default: the scene's values), until the
-    relative mismatch is below ``tolerance`` or after ``iterations`` gradient steps.
+    and the step is relative) with L-BFGS and its zoom line search (Nocedal & Wright 2006,
+    Algs. 7.5 and 3.6), from ``start`` (default: the scene's values), until the relative
+    mismatch is below ``tolerance`` or after ``iterations`` iterations (each one gradient
+    and a few line-search evaluations, all compiled together). ``learning_rate``: a fixed
+    step scale in place of the line search (None: the line search).
 
     Returns:
         ``{"theta": {name: value}, "value", "iterations", "history": [{"theta", "value"}]}``.
@@ -302,20 +305,30 @@ def calibrate(
         value = f({k: jnp.exp(v) for k, v in log_theta.items()})
         return (value / target - 1.0) ** 2, value
 
-    step = jax.jit(jax.value_and_grad(loss, has_aux=True))
-    optimizer = optax.adam(learning_rate)
+    def mismatch(log_theta):
+        return loss(log_theta)[0]
+
+    optimizer = optax.lbfgs(learning_rate=learning_rate)
+
+    @jax.jit
+    def step(log_theta, state):
+        (squared, value), grads = jax.value_and_grad(loss, has_aux=True)(log_theta)
+        updates, state = optimizer.update(
+            grads, state, log_theta, value=squared, grad=grads, value_fn=mismatch
+        )
+        return optax.apply_updates(log_theta, updates), state, value
+
     log_theta = {k: jnp.log(v) for k, v in theta.items()}
     state = optimizer.init(log_theta)
     history = []
     for _ in range(iterations + 1):
-        (_, value), grads = step(log_theta)
+        new_theta, new_state, value = step(log_theta, state)
         history.append(
             {"theta": {k: float(jnp.exp(v)) for k, v in log_theta.items()}, "value": float(value)}
         )
         if abs(float(value) / target - 1.0) < tolerance:
             break
-        updates, state = optimizer.update(grads, state)
-        log_theta = optax.apply_updates(log_theta, updates)
+        log_theta, state = new_theta, new_state
     return {
         "theta": history[-1]["theta"],
         "value": history[-1]["value"],

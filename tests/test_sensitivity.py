@@ -11,7 +11,10 @@ import pytest
 from jaxsph import driver, scenes, sensitivity
 from jaxsph.integrate import rollout, rollout_checkpointed
 
-# 10 steps of a 16 x 16 TGV with every differentiable numerical parameter active
+# 10 steps of a 16 x 16 TGV with every differentiable numerical parameter active; tapered
+# shifting, the continuous variant: Xu's jumps (last test) would put finite differences at
+# the mercy of a neighbour crossing the support within the FD step (measured: 5e-6 for the
+# shift coefficient with Xu's weights, 5e-9 tapered)
 TGV = {
     "nx": 16,
     "t_end": 0.2,
@@ -19,6 +22,7 @@ TGV = {
     "gradient_model": "blend",
     "gradient_blend": 0.7,
     "alpha": 0.05,
+    "shifting_taper": True,
 }
 # a small cylinder over the start of the inflow ramp: no buffer transition happens yet
 CYLINDER = {
@@ -138,31 +142,41 @@ def test_unknown_output_is_refused(tgv):
 
 
 def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv):
-    """Inverse problem: the KE decay of Re 80 is the target; start at Re 120."""
+    """Inverse problem: the KE decay of Re 80 is the target; start at Re 120. L-BFGS with its
+    line search: measured 6 iterations (Adam at a fixed rate oscillated about Re 80 and met
+    the tolerance only when it happened to cross it: 34 or more than 50 iterations)."""
     f = jax.jit(sensitivity.output_fn(tgv, "kinetic_energy_decay"))
     target = float(f({"re": jnp.asarray(80.0)}))
-    result = sensitivity.calibrate(
-        tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0}, learning_rate=0.1
-    )
+    result = sensitivity.calibrate(tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0})
     print("calibration:", result["iterations"], "iterations, Re =", result["theta"]["re"])
     assert abs(result["value"] / target - 1) < 1e-4
-    assert result["theta"]["re"] == pytest.approx(80.0, rel=0.01)
-    assert result["iterations"] < 50
+    assert result["theta"]["re"] == pytest.approx(80.0, rel=1e-3)
+    assert result["iterations"] <= 12
 
 
 def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps():
-    """Xu shifting jumps when a neighbour enters the support; finite differences of a 23-step
-    TGV then disagree with autodiff. The tapered weights make the run continuous again."""
-    rel = {}
+    """Xu shifting jumps when a neighbour enters the support, so a run's output is a
+    piecewise-smooth function of the parameters: over 41 values of Re in [99, 101], a 23-step
+    TGV's KE decay changes between neighbouring samples by up to 3.7-7.2 times its mean change,
+    and 11-12 of the 40 differences depart from it by over 10 %. The tapered weights make it
+    smooth (the differences vary by 1.5 %, the curvature) and autodiff matches finite
+    differences."""
+    res = jnp.linspace(99.0, 101.0, 41)
+    departure = {}
     for taper in (False, True):
         scene = scenes.build(
             "taylor-green",
             {"nx": 24, "t_end": 0.3, "cg_tol": 1e-12, "shifting_taper": taper},
         )
-        result = sensitivity.gradient(
-            scene, "kinetic_energy_decay", ["re"], fd_check=True, checkpoint="step"
-        )
-        rel[taper] = result["wrt"]["re"]["rel_diff"]
-    print("rel diff: Xu", rel[False], "tapered", rel[True])
-    assert rel[True] < FD_TOLERANCE
-    assert rel[False] > 1e-2
+        f = sensitivity.output_fn(scene, "kinetic_energy_decay")
+        decay = np.asarray(jax.jit(jax.vmap(lambda re, f=f: f({"re": re})))(res))
+        change = np.diff(decay)
+        departure[taper] = np.abs(change / np.median(change) - 1)
+    print("largest departure: Xu", departure[False].max(), "tapered", departure[True].max())
+    assert departure[False].max() > 1.0
+    assert np.sum(departure[False] > 0.1) >= 3
+    assert departure[True].max() < 0.05
+    result = sensitivity.gradient(
+        scene, "kinetic_energy_decay", ["re"], fd_check=True, checkpoint="step"
+    )
+    assert result["wrt"]["re"]["rel_diff"] < FD_TOLERANCE
