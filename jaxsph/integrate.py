@@ -3,17 +3,17 @@
 One step, drift-kick-drift, for fluid particles (walls keep their positions and prescribed
 velocities, free-slip walls the tangential velocity of the fluid around them):
 
-0. drift ``x^{n+1/2} = x^n + dt/2 u^n``; neighbour list at x^{n+1/2} (the only one built per
-   step); free-slip wall particles take the fluid's tangential velocity; optional particle
-   shifting (Xu et al. 2009) with a Taylor correction of u^n and p;
+0. drift ``x^{n+1/2} = x^n + dt/2 u^n``; neighbour list and pair geometry at x^{n+1/2} (the
+   only ones built per step); free-slip wall particles take the fluid's tangential velocity;
 1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
-   configured no-slip model), plus the second-order term of the shift's Taylor transfer of
-   u^n, ``1/2 dr . <H u^n> . dr`` (``shifting.second_order_transfer``), when
-   ``Config.shifting_order`` is 2;
+   configured no-slip model);
 2. pressure (seed Eq. 1) at x^{n+1/2}:
    ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``;
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
-4. drift ``x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}`` and periodic wrap.
+4. optional particle shifting (Xu et al. 2009) of the fluid at x^{n+1/2} with the Taylor
+   transfer of u^{n+1} and p^{n+1} (to second order in u when ``Config.shifting_order`` is
+   2), on the step's own geometry; then the drift ``x^{n+1} = x^{n+1/2} + dr + dt/2 u^{n+1}``
+   and periodic wrap.
 
 Why the middle term: the projection must make u^{n+1} divergence-free where it will be used,
 at x^{n+1}, but the divergence is measured at x^{n+1/2}. Moving points by ``delta = dt/2 u``
@@ -142,14 +142,28 @@ def body_force(state: State, terms, body_j):
 
 
 @jax.named_scope("shifting")
-def shift_particles(config: Config, state: State, pairs, params: Params):
-    """Xu et al. (2009) shifting of fluid particles with the first-order Taylor correction of
-    u and p. Returns (shifted state, shift dr per particle)."""
+def shift_particles(
+    config: Config,
+    state: State,
+    pairs,
+    params: Params,
+    volume,
+    correction,
+    lap_terms,
+    velocity,
+    pressure,
+):
+    """Xu et al. (2009) shifting of the fluid particles at x^{n+1/2}, after the corrector, with
+    the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions. The step's pairs,
+    volumes and correction matrices are those of x^{n+1/2}, so the shift needs no geometry of
+    its own. Returns (shifted positions, velocity, pressure).
+
+    The second-order transfer takes its Hessian from the predictor's Laplacian pair terms of
+    u^n (one step old: an O(dt) change of an O(|dr|^2) term)."""
     fluid = state.is_fluid
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = particle_volume(config, state, rho, params)
-    correction = operators.correction_matrix(pairs, volume)
-    speed2 = jnp.max(jnp.where(fluid, jnp.sum(state.velocity**2, -1), 0.0))
+    if correction is None:  # gradient models without it still transfer with it
+        correction = operators.correction_matrix(pairs, volume)
+    speed2 = jnp.max(jnp.where(fluid, jnp.sum(velocity**2, -1), 0.0))
     # double where: d sqrt(x)/dx is infinite at x = 0 (a fluid at rest, e.g. the cylinder's start)
     speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
     shift = shifting.shifting_displacement(
@@ -161,18 +175,16 @@ def shift_particles(config: Config, state: State, pairs, params: Params):
         config.dx,
         taper_radius=config.cutoff if config.shifting_taper else None,
     )
-    velocity, p = shifting.taylor_correct(
-        pairs, correction, volume, shift, state.velocity, state.pressure
+    shifted_u, shifted_p = shifting.taylor_correct(
+        pairs, correction, volume, shift, velocity, pressure
     )
-    return eqx.tree_at(
-        lambda s: (s.position, s.velocity, s.pressure),
-        state,
-        (
-            wrap_periodic(config, state.position + shift),
-            jnp.where(fluid[:, None], velocity, state.velocity),
-            jnp.where(fluid, p, state.pressure),
-        ),
-    ), shift
+    if config.shifting_order == 2:
+        shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, shift)
+    return (
+        state.position + shift,
+        jnp.where(fluid[:, None], shifted_u, velocity),
+        jnp.where(fluid, shifted_p, pressure),
+    )
 
 
 def pressure_rows(config: Config, state: State, nbrs) -> dict:
@@ -209,10 +221,6 @@ def make_step(config: Config):
         if config.free_slip_solids:
             state = eqx.tree_at(lambda s: s.velocity, state, free_slip_walls(config, state, pairs))
 
-        if config.shifting:
-            state, shift = shift_particles(config, state, pairs, params)
-            pairs = operators.pair_geometry(config, state.position, nbrs)
-
         rho = operators.summation_density(config, pairs, state.mass, active)
         volume, rho_model = particle_volume(config, state, rho, params)
         correction = correction_for(config, pairs, volume)
@@ -226,8 +234,6 @@ def make_step(config: Config):
         if config.body_force:
             accel = accel + params.body_force[None, :]
         u_star = state.velocity + dt * accel
-        if config.shifting and config.shifting_order == 2:
-            u_star = u_star + shifting.second_order_transfer(pairs, lap_terms, shift)
         u_star = jnp.where(fluid[:, None], u_star, state.velocity)
 
         # 2. pressure Poisson equation (seed Eq. 1)
@@ -266,7 +272,13 @@ def make_step(config: Config):
             config, pairs, p, rho_model, state.mass, correction, params.gradient_blend
         )
         u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
-        x_new = state.position + 0.5 * dt * u_new
+        # the forces below use p and the pairs at x^{n+1/2}; the state carries the transfer
+        x_shifted, p_new = state.position, p
+        if config.shifting:
+            x_shifted, u_new, p_new = shift_particles(
+                config, state, pairs, params, volume, correction, lap_terms, u_new, p
+            )
+        x_new = x_shifted + 0.5 * dt * u_new
         x_new = wrap_periodic(config, jnp.where(moving[:, None], x_new, state.position))
 
         zero2 = jnp.zeros(2, dtype=x_new.dtype)
@@ -287,7 +299,7 @@ def make_step(config: Config):
         new = State(
             position=x_new,
             velocity=u_new,
-            pressure=p,
+            pressure=p_new,
             density=rho,
             mass=state.mass,
             kind=state.kind,
