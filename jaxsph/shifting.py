@@ -15,10 +15,12 @@ Why the second order matters: the first-order transfer drops ``1/2 dr . H . dr``
 Hessian of u) every step. Over shifts of varying direction its mean is ``<|dr|^2>/4 lap u``, so
 the dropped term acts as a negative viscosity ``-<|dr|^2> / (4 dt)``; as dr is a fixed fraction
 of dx per step at fixed cfl (``C U_max dt``, up to the cap), it is a first-order time-step error.
-Measured (docs/cylinder.md, "Shifting to second order"): at cfl 0.25 the second order removes
-most of the time-step error of the cylinder's steady wake and halves the Taylor-Green
-vortex's energy error; at cfl 0.5 it over-damps the Taylor-Green vortex, where the first
-order's anti-diffusion happens to offset the explicit viscous step. So ``Config`` and the scenes
+Measured (docs/cylinder.md, "Shifting to second order", with the shift then at the start of
+the step): at cfl 0.25 the second order removes most of the time-step error of the cylinder's
+steady wake; on the Taylor-Green vortex (nx 32, t = 2) it moves the kinetic-energy error from
++1.09 to -0.75 % (with the shift at the end of the step, docs/speed.md: +0.47 to -1.16 %, the
+same diffusion added back, now over-shooting); at cfl 0.5 it over-damps the Taylor-Green
+vortex, where the first order's anti-diffusion happens to offset the explicit viscous step. So ``Config`` and the scenes
 default to order 1, except the cylinder scene (cfl 0.25), whose default is 2 (its ``fast``
 preset, cfl 0.5, sets 1).
 """
