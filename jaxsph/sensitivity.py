@@ -282,7 +282,7 @@ def calibrate(
 
     Minimises ``(f(theta) / target - 1)^2`` over ``log theta`` (the parameters stay positive
     and the step is relative) with L-BFGS and its zoom line search (Nocedal & Wright 2006,
-    Algs. 7.5 and 3.6), from ``start`` (default: the scene's values), until the relative
+    Algs. 7.5, 3.5 and 3.6), from ``start`` (default: the scene's values), until the relative
     mismatch is below ``tolerance`` or after ``iterations`` iterations (each one gradient
     and a few line-search evaluations, all compiled together). ``learning_rate``: a fixed
     step scale in place of the line search (None: the line search).

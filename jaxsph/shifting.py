@@ -20,9 +20,9 @@ the step): at cfl 0.25 the second order removes most of the time-step error of t
 steady wake; on the Taylor-Green vortex (nx 32, t = 2) it moves the kinetic-energy error from
 +1.09 to -0.75 % (with the shift at the end of the step, docs/speed.md: +0.47 to -1.16 %, the
 same diffusion added back, now over-shooting); at cfl 0.5 it over-damps the Taylor-Green
-vortex, where the first order's anti-diffusion happens to offset the explicit viscous step. So ``Config`` and the scenes
-default to order 1, except the cylinder scene (cfl 0.25), whose default is 2 (its ``fast``
-preset, cfl 0.5, sets 1).
+vortex, where the first order's anti-diffusion happens to offset the explicit viscous step.
+So ``Config`` and the scenes default to order 1, except the cylinder scene (cfl 0.25), whose
+default is 2 (its ``fast`` preset, cfl 0.5, sets 1).
 """
 
 from __future__ import annotations
