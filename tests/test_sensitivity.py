@@ -162,13 +162,13 @@ def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps()
     smooth (the differences vary by 1.5 %, the curvature) and autodiff matches finite
     differences."""
     res = jnp.linspace(99.0, 101.0, 41)
-    departure = {}
+    departure, built = {}, {}
     for taper in (False, True):
-        scene = scenes.build(
+        built[taper] = scenes.build(
             "taylor-green",
             {"nx": 24, "t_end": 0.3, "cg_tol": 1e-12, "shifting_taper": taper},
         )
-        f = sensitivity.output_fn(scene, "kinetic_energy_decay")
+        f = sensitivity.output_fn(built[taper], "kinetic_energy_decay")
         decay = np.asarray(jax.jit(jax.vmap(lambda re, f=f: f({"re": re})))(res))
         change = np.diff(decay)
         departure[taper] = np.abs(change / np.median(change) - 1)
@@ -177,6 +177,6 @@ def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps()
     assert np.sum(departure[False] > 0.1) >= 3
     assert departure[True].max() < 0.05
     result = sensitivity.gradient(
-        scene, "kinetic_energy_decay", ["re"], fd_check=True, checkpoint="step"
+        built[True], "kinetic_energy_decay", ["re"], fd_check=True, checkpoint="step"
     )
     assert result["wrt"]["re"]["rel_diff"] < FD_TOLERANCE
