@@ -192,7 +192,7 @@ def pressure_rows(config: Config, state: State, nbrs) -> dict:
     preconditioner, the cell grid: the ``fixed`` and ``grid`` of ``pressure.solve_pressure``."""
     fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
     grid = (
-        multigrid.Grid(config.cells_per_axis, config.periodic, nbrs.cell)
+        multigrid.Grid(config.cells_per_axis, config.periodic, nbrs.cell, nbrs.block)
         if config.preconditioner == "multigrid"
         else None
     )

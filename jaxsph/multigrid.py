@@ -61,12 +61,14 @@ CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
 
 class Grid(NamedTuple):
-    """The cell-list grid (``Config.cells_per_axis``, ``Config.periodic``) and each particle's
-    flat cell (``Neighbors.cell``)."""
+    """The cell-list grid (``Config.cells_per_axis``, ``Config.periodic``), each particle's
+    flat cell (``Neighbors.cell``) and the stencil slot of each neighbour's cell around it
+    (``Neighbors.block``)."""
 
     shape: tuple[int, int]
     periodic: tuple[bool, bool]
     cell: Int[Array, " n"]
+    block: Int[Array, "n k"]
 
 
 class Level:
@@ -122,21 +124,6 @@ def hierarchy(shape: tuple[int, int], periodic: tuple[bool, bool]) -> tuple[Leve
     return tuple(levels)
 
 
-def flat_cell_offsets(shape, periodic, cell_i: Array, cell_j: Array):
-    """Stencil slot (0-8) of the offset from cell i to cell j (neighbouring cells)."""
-    ny = shape[1]
-    slots = []
-    for a, b, n, per in (
-        (cell_i // ny, cell_j // ny, shape[0], periodic[0]),
-        (cell_i % ny, cell_j % ny, shape[1], periodic[1]),
-    ):
-        d = b - a
-        if per:
-            d = jnp.where(d > 1, d - n, jnp.where(d < -1, d + n, d))
-        slots.append(jnp.clip(d, -1, 1) + 1)
-    return 3 * slots[0] + slots[1]
-
-
 def stencil_apply(level: Level, stencil: Float[Array, "c 9"], x: Float[Array, " c"]):
     """(A x)_c = sum over slots of A[c, slot] x[neighbour of c at slot]."""
     padded = materialize(jnp.concatenate([x, jnp.zeros(1, dtype=x.dtype)]))
@@ -166,20 +153,17 @@ def dense_matrix(level: Level, stencil: Float[Array, "c 9"]) -> Float[Array, "c 
 
 
 def cell_couplings(
-    level: Level,
     diagonal: Float[Array, " n"],
     to_unknown: Float[Array, "n k"],
-    index: Int[Array, "n k"],
-    cell: Int[Array, " n"],
+    block: Int[Array, "n k"],
     unknown: Bool[Array, " n"],
 ) -> Float[Array, "n 9"]:
     """Rows of ``A P`` on the first grid: ``C[i, slot]`` couples particle i to the cell at
     ``slot`` around its own (its diagonal on the centre, minus its couplings to the unknowns
     in that cell); zero off ``unknown``. Every neighbour lies in that 3 x 3 block, so
     ``(A P e)_i = sum_slot C[i, slot] e[cell around i at slot]`` without the gauge term.
-    ``cell`` is the flat cell of each unknown, the number of cells for other rows."""
-    slot = flat_cell_offsets(level.shape, level.periodic, cell[:, None], cell[index])
-    one_hot = slot[:, :, None] == jnp.arange(9)[None, None, :]
+    ``block`` is the slot of each neighbour's cell (``Neighbors.block``)."""
+    one_hot = block[:, :, None] == jnp.arange(9, dtype=block.dtype)[None, None, :]
     couplings = jnp.sum(jnp.where(one_hot, -to_unknown[:, :, None], 0.0), axis=1)
     couplings = couplings + jnp.where(jnp.arange(9) == CENTRE, diagonal[:, None], 0.0)
     return jnp.where(unknown[:, None], couplings, 0.0)
@@ -232,17 +216,15 @@ def v_cycle_preconditioner(
     matvec,
     diagonal: Float[Array, " n"],
     to_unknown: Float[Array, "n k"],
-    index: Int[Array, "n k"],
     unknown: Bool[Array, " n"],
     gauge_weight: Float[Array, ""] | None,
 ):
     """The V-cycle ``r -> M^-1 r`` for the PPE operator of ``pressure.poisson_operator``.
 
     Args:
-        grid: the cell-list grid and each particle's cell.
+        grid: the cell-list grid, each particle's cell and its neighbours' cell slots.
         matvec, diagonal: the fine operator and its diagonal (identity rows off ``unknown``).
         to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
-        index: [N, K] neighbour indices.
         unknown: [N] rows solved for.
         gauge_weight: w of the fine operator's rank-one gauge term ``w 1 1^T`` (no Dirichlet
             row), or None.
@@ -254,7 +236,7 @@ def v_cycle_preconditioner(
     levels = hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
     cell = jnp.where(unknown, grid.cell, n_cells)
-    couplings = cell_couplings(levels[0], diagonal, to_unknown, index, cell, unknown)
+    couplings = cell_couplings(diagonal, to_unknown, grid.block, unknown)
     stencils = galerkin_stencils(levels, couplings, cell)
     prolong = prolonged_product(levels[0], couplings, cell, unknown, gauge_weight)
 

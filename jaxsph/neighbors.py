@@ -34,11 +34,14 @@ from jaxsph.state import Config, State, Status
 
 class Neighbors(eqx.Module):
     """Neighbour list: ``index[i, k]`` is the k-th neighbour of i (sentinel N where unused);
-    ``cell[i]`` is the flat cell (``cx * ny + cy``) of i, the number of cells if inactive."""
+    ``cell[i]`` is the flat cell (``cx * ny + cy``) of i, the number of cells if inactive;
+    ``block[i, k]`` is the slot ``3 (ox + 1) + (oy + 1)`` of j's cell at offset (ox, oy) from
+    i's (arbitrary where unused)."""
 
     index: Int[Array, "n k"]
     mask: Bool[Array, "n k"]
     cell: Int[Array, " n"]
+    block: Int[Array, "n k"]
     status: Int[Array, ""]
 
 
@@ -147,7 +150,9 @@ def find_neighbors(
     n_cells = nx * ny
     position = jax.lax.stop_gradient(position)
 
-    cell_id = flat_cells(config, position, active)
+    # into memory: it is gathered per pair and per candidate below and by the PPE's multigrid,
+    # and XLA would otherwise recompute it from the positions for every gathered element
+    cell_id = materialize(flat_cells(config, position, active))
     sorted_cell, order = sorted_by_cell(cell_id)
     starts = jnp.searchsorted(sorted_cell, jnp.arange(n_cells + 1, dtype=jnp.int32))
     starts = starts.astype(jnp.int32)
@@ -201,7 +206,9 @@ def find_neighbors(
         & active[:, None]
     )
     col, mask, n_within = _compact(within, config.max_neighbors)
-    index = jnp.where(mask, cell_cand.reshape(-1)[own[:, None] * width + col], n)
+    # into memory: every kernel sum gathers with it
+    index = materialize(jnp.where(mask, cell_cand.reshape(-1)[own[:, None] * width + col], n))
+    block = (col // m).astype(jnp.int8)  # the candidate blocks are m columns each
     neighbor_overflow = jnp.max(n_within) > config.max_neighbors
 
     status = jnp.where(cell_overflow, Status.CELL_OVERFLOW, 0) | jnp.where(
@@ -211,6 +218,7 @@ def find_neighbors(
         index=index.astype(jnp.int32),
         mask=mask,
         cell=cell_id,
+        block=block,
         status=status.astype(jnp.int32),
     )
 

@@ -147,7 +147,7 @@ def solve_pressure(
     )
     b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, unknown, x0, fixed)
     precondition = multigrid.v_cycle_preconditioner(
-        grid, matvec, diagonal, to_unknown, pairs.index, unknown, gauge_weight
+        grid, matvec, diagonal, to_unknown, unknown, gauge_weight
     )
     x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
     residual = relative_residual(matvec, x, b)

@@ -16,7 +16,7 @@ def jittered_problem(name: str, values: dict):
     p = jittered_ppe(name, values, seed=3)
     config, state = p.scene.config, p.state
     fixed = state.kind == Kind.OUTFLOW if config.buffers is not None else None
-    grid = multigrid.Grid(config.cells_per_axis, config.periodic, p.nbrs.cell)
+    grid = multigrid.Grid(config.cells_per_axis, config.periodic, p.nbrs.cell, p.nbrs.block)
     return state, config, p.pairs, p.volume, p.coeff, fixed, grid
 
 
@@ -46,9 +46,7 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
     cell = jnp.where(unknown, grid.cell, n_cells)
-    couplings = multigrid.cell_couplings(
-        levels[0], diagonal, to_unknown, pairs.index, cell, unknown
-    )
+    couplings = multigrid.cell_couplings(diagonal, to_unknown, grid.block, unknown)
     stencils = multigrid.galerkin_stencils(levels, couplings, cell)
     key = jax.random.PRNGKey(0)
 
@@ -90,9 +88,7 @@ def preconditioner(problem):
         pairs, coeff, volume, unknown, fixed
     )
     return jax.jit(
-        multigrid.v_cycle_preconditioner(
-            grid, matvec, diagonal, to_unknown, pairs.index, unknown, weight
-        )
+        multigrid.v_cycle_preconditioner(grid, matvec, diagonal, to_unknown, unknown, weight)
     )
 
 
