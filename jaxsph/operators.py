@@ -112,15 +112,23 @@ def difference_gradient(
 
     L_i does not depend on j, so it multiplies the plain sum once per particle instead of
     every pair: sum_j V_j df L_i grad W_ij = L_i sum_j V_j df grad W_ij. For a vector field
-    [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a (corrected: J L_i^T).
+    [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a (corrected: J L_i^T), summed
+    component by component: each component's [N, K] gather is then fused into its sums,
+    where XLA writes an [N, K, C] gather to memory and reads it back (0.95-0.97x the TGV
+    step at N = 40,000).
     """
-    v_j = pairs.gather(volume)
-    df = pairs.gather(field) - field[:, None, ...]
-    weight = (v_j * pairs.mask)[..., None]
+    weight = pairs.gather(volume) * pairs.mask
+    grad_w = pairs.grad_w
+    weighted = (weight * grad_w[..., 0], weight * grad_w[..., 1])
+
+    def plain_gradient(f):
+        df = pairs.gather(f) - f[:, None]
+        return jnp.stack([jnp.sum(df * wa, axis=1) for wa in weighted], axis=-1)
+
     if field.ndim == 1:
-        plain = jnp.sum((weight * df[..., None]) * pairs.grad_w, axis=1)
+        plain = plain_gradient(field)
         return plain if correction is None else apply_correction(correction, plain)
-    plain = jnp.sum((weight[..., None] * df[..., :, None]) * pairs.grad_w[..., None, :], axis=1)
+    plain = jnp.stack([plain_gradient(field[:, c]) for c in range(field.shape[1])], axis=1)
     return plain if correction is None else apply_correction(correction[:, None], plain)
 
 
