@@ -208,7 +208,9 @@ def find_neighbors(
     col, mask, n_within = _compact(within, config.max_neighbors)
     # into memory: every kernel sum gathers with it
     index = materialize(jnp.where(mask, cell_cand.reshape(-1)[own[:, None] * width + col], n))
-    block = (col // m).astype(jnp.int8)  # the candidate blocks are m columns each
+    # the candidate blocks are m columns each (a table lookup: XLA's floor division is a
+    # division, a remainder and a select, each recomputing col)
+    block = jnp.asarray(np.arange(width) // m, dtype=jnp.int8)[col]
     neighbor_overflow = jnp.max(n_within) > config.max_neighbors
 
     status = jnp.where(cell_overflow, Status.CELL_OVERFLOW, 0) | jnp.where(
