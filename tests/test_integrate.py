@@ -231,13 +231,13 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
     """TGV Re 100, nx 32, shifting on, cfl 0.25, t = 2: the first-order Taylor transfer of
     the shifted velocities drops |dr|^2/4 lap u every step, a negative viscosity, so the
     vortex decays too slowly (signed kinetic-energy error > 0); the second-order transfer
-    adds that diffusion back. Measured: KE error +0.47 % -> -1.16 %, u_max error 1.21 % ->
-    0.26 % (before shifting moved to the end of the step: +1.09 % -> -0.75 %, 1.16-1.49 % ->
+    adds that diffusion back. Measured: KE error +0.66 % -> -1.20 %, u_max error 1.24 % ->
+    0.33 % (+0.47 % -> -1.16 % before the component-wise gradient's new summation order;
+    before shifting moved to the end of the step: +1.09 % -> -0.75 %, 1.16-1.49 % ->
     0.27-0.63 %). The change of the KE error is the robust measure: the error itself is the
     sum of that anti-diffusion and of the disordered particles' own dissipation, which moves
     with round-off and with the place of the shift in the step."""
-    from jaxsph.analytic import taylor_green_decay
-    from jaxsph.scenes.taylor_green import kinetic_energy
+    from jaxsph.scenes.taylor_green import kinetic_energy_error
 
     signed, errors = {}, {}
     for order in (1, 2):
@@ -246,11 +246,8 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
         result = driver.simulate(scene)
         assert result.summary["status"] == "ok"
         errors[order] = result.summary["metrics"]
-        exact = (
-            kinetic_energy(scene.state) * taylor_green_decay(float(result.final.time), 100.0) ** 2
-        )
-        signed[order] = kinetic_energy(result.final) / exact - 1
+        signed[order] = kinetic_energy_error(scene.state, result.final, scene.values["re"])
     print("signed KE error", signed, {o: f"{m['u_max_rel_error']:.2e}" for o, m in errors.items()})
     assert signed[1] > 0  # the anti-diffusion: too slow a decay
-    assert signed[1] - signed[2] > 0.008  # measured 0.0163 (0.0184 before the move)
+    assert signed[1] - signed[2] > 0.008  # measured 0.0186 (0.0184 before the move)
     assert errors[2]["u_max_rel_error"] < 0.75 * errors[1]["u_max_rel_error"]

@@ -62,13 +62,18 @@ def metrics(initial, final, history: dict, *, re: float) -> dict:
     exact = analytic.taylor_green_velocity(x, t, re)
     speed = np.linalg.norm(u, axis=1)
     u_max_exact = initial_max_speed(initial) * analytic.taylor_green_decay(t, re)
-    ke_exact = kinetic_energy(initial) * analytic.taylor_green_decay(t, re) ** 2
-    ke = kinetic_energy(final)
     return {
         "u_max_rel_error": abs(speed.max() - u_max_exact) / u_max_exact,
         "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / np.sum(exact**2))),
-        "kinetic_energy_rel_error": abs(ke - ke_exact) / ke_exact,
+        "kinetic_energy_rel_error": abs(kinetic_energy_error(initial, final, re)),
     }
+
+
+def kinetic_energy_error(initial, final, re: float) -> float:
+    """Signed relative error of the final kinetic energy against its initial value times the
+    analytic decay e^{2bt} (positive: the vortex decays too slowly)."""
+    ke_exact = kinetic_energy(initial) * analytic.taylor_green_decay(float(final.time), re) ** 2
+    return (kinetic_energy(final) - ke_exact) / ke_exact
 
 
 def kinetic_energy(state) -> float:
