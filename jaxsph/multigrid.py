@@ -13,8 +13,9 @@ correction over-corrected by ``CORRECTION_SCALE`` = 1.7, and a dense Cholesky so
 coarsest. It is a fixed symmetric positive-definite linear map, so
 plain preconditioned CG applies (e.g. Vanek, Mandel & Brezina 1996 for aggregation; Saad,
 Iterative Methods for Sparse Linear Systems, 2003, Sec. 13). Where the fine operator has no
-Dirichlet row (closed or periodic boxes) the coarsest matrix gets the same rank-one gauge
-term as the fine one (``pressure.poisson_operator``), which keeps it definite.
+Dirichlet row (closed or periodic boxes) it is singular, and so is every Galerkin product (the
+constants are their null space): the coarsest matrix gets a rank-one term
+``eps 1 1^T / n`` over its occupied cells (eps its mean diagonal), which makes it definite.
 """
 
 from __future__ import annotations
@@ -161,7 +162,7 @@ def cell_couplings(
     """Rows of ``A P`` on the first grid: ``C[i, slot]`` couples particle i to the cell at
     ``slot`` around its own (its diagonal on the centre, minus its couplings to the unknowns
     in that cell); zero off ``unknown``. Every neighbour lies in that 3 x 3 block, so
-    ``(A P e)_i = sum_slot C[i, slot] e[cell around i at slot]`` without the gauge term.
+    ``(A P e)_i = sum_slot C[i, slot] e[cell around i at slot]``.
     ``block`` is the slot of each neighbour's cell (``Neighbors.block``)."""
     one_hot = block[:, :, None] == jnp.arange(9, dtype=block.dtype)[None, None, :]
     couplings = jnp.sum(jnp.where(one_hot, -to_unknown[:, :, None], 0.0), axis=1)
@@ -174,24 +175,18 @@ def prolonged_product(
     couplings: Float[Array, "n 9"],
     cell: Int[Array, " n"],
     unknown: Bool[Array, " n"],
-    gauge_weight: Float[Array, ""] | None,
 ):
     """Return ``e -> (P e, A P e)`` on the particles for first-grid vectors ``e`` padded with
     a zero (``e[n_cells] = 0``), A the fine operator of ``pressure.poisson_operator``:
-    ``cell_couplings`` on the cells around each particle's, plus the gauge term
-    ``w (sum of P e - P e)`` (the couplings hold the gauged diagonal)."""
+    ``cell_couplings`` on the cells around each particle's."""
     n_cells = level.size
     # the cells around each particle's cell (the padding cell n_cells around other rows)
     pad = np.full((1, 9), n_cells, np.int32)
     around = jnp.asarray(np.vstack([level.neighbor, pad]))[cell]
-    if gauge_weight is not None:
-        per_cell = jnp.zeros(n_cells + 1, dtype=couplings.dtype).at[cell].add(1.0)[:-1]
 
     def apply(e):
         pe = jnp.where(unknown, e[cell], 0.0)
         ape = jnp.sum(couplings * e[around], axis=1)
-        if gauge_weight is not None:
-            ape = jnp.where(unknown, ape + gauge_weight * (jnp.dot(per_cell, e[:-1]) - pe), 0.0)
         return pe, ape
 
     return apply
@@ -217,7 +212,8 @@ def v_cycle_preconditioner(
     diagonal: Float[Array, " n"],
     to_unknown: Float[Array, "n k"],
     unknown: Bool[Array, " n"],
-    gauge_weight: Float[Array, ""] | None,
+    *,
+    singular: bool,
 ):
     """The V-cycle ``r -> M^-1 r`` for the PPE operator of ``pressure.poisson_operator``.
 
@@ -225,9 +221,8 @@ def v_cycle_preconditioner(
         grid: the cell-list grid, each particle's cell and its neighbours' cell slots.
         matvec, diagonal: the fine operator and its diagonal (identity rows off ``unknown``).
         to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
-        unknown: [N] rows solved for.
-        gauge_weight: w of the fine operator's rank-one gauge term ``w 1 1^T`` (no Dirichlet
-            row), or None.
+        unknown: [N] rows solved for (each with a coupling: diagonal > 0).
+        singular: the operator has no Dirichlet row (its null space is the constants).
 
     On the particles the cycle takes one matvec: the residual after the coarse correction
     is that before it minus ``A P e`` (``cell_couplings``, a [N, 9] pass instead of an
@@ -238,7 +233,7 @@ def v_cycle_preconditioner(
     cell = jnp.where(unknown, grid.cell, n_cells)
     couplings = cell_couplings(diagonal, to_unknown, grid.block, unknown)
     stencils = galerkin_stencils(levels, couplings, cell)
-    prolong = prolonged_product(levels[0], couplings, cell, unknown, gauge_weight)
+    prolong = prolonged_product(levels[0], couplings, cell, unknown)
 
     def safe_diagonal(stencil):
         d = stencil[:, CENTRE]
@@ -249,7 +244,7 @@ def v_cycle_preconditioner(
     dense = dense_matrix(coarsest, top)
     empty = top[:, CENTRE] <= 0
     dense = dense + jnp.diag(jnp.where(empty, 1.0, 0.0))
-    if gauge_weight is not None:
+    if singular:
         occupied = (~empty).astype(dense.dtype)
         eps = jnp.sum(jnp.where(empty, 0.0, top[:, CENTRE])) / jnp.maximum(jnp.sum(occupied), 1)
         dense = dense + eps * jnp.outer(occupied, occupied) / jnp.maximum(jnp.sum(occupied), 1)

@@ -13,20 +13,23 @@ Sign convention and symmetry: row i is multiplied by ``-V_i``, giving
 a weighted graph Laplacian whose entries are exactly symmetric, hence symmetric positive
 semi-definite. Rows that are not unknowns (inactive slots; wall and inflow particles, which the
 step leaves out so that no flux crosses a wall: a discrete homogeneous Neumann condition) are
-the identity with zero right-hand side. Dirichlet particles (the outflow buffer's reference
-pressure 0) are identity rows too; their couplings move to the right-hand side. Without any
-Dirichlet particle (periodic or closed boxes) the source is projected to zero mean and the
-pressure is the zero-mean solution of the singular, consistent system.
+the identity with zero right-hand side, as are unknowns without any coupling (p = 0 there).
+Dirichlet particles (the outflow buffer's reference pressure 0) are identity rows too; their
+couplings move to the right-hand side. Without any Dirichlet particle (periodic or closed
+boxes) the system is singular with the constants as null space: the source is projected to
+zero mean, CG solves the consistent system as it is (its iterates stay in the range, up to a
+constant), and the pressure is then shifted to zero mean. No gauge term in the matvec: the
+multigrid-preconditioned TGV step at N = 40,000 took 0.93x the time of one with a rank-one
+gauge term (``docs/speed.md``).
 
 ``cg`` reports nothing about convergence (``info`` is None), so the true relative residual
 ``|b - A p| / |b|`` is computed after the solve and returned. Warm start: previous pressure.
 Preconditioner: Jacobi, solved as plain CG on the symmetrically scaled system
 (``jacobi_scaled_solve``), or one aggregation multigrid V-cycle on the cell-list grids
 (``multigrid``; far fewer iterations where the domain is long in units of dx, e.g. the
-cylinder's channel), whose operator carries a rank-one gauge term ``eps 1 1^T / n`` over the
-unknowns instead, so that it is SPD. Reverse mode differentiates through the solve by the
-adjoint CG solve (``lax.custom_linear_solve``), which is exact because the operator is
-symmetric.
+cylinder's channel). Reverse mode differentiates through the solve by the adjoint CG solve
+(``lax.custom_linear_solve``), which is exact because the operator is symmetric (the cotangent
+of a zero-mean pressure has zero mean, so the adjoint system is consistent too).
 """
 
 from __future__ import annotations
@@ -48,8 +51,8 @@ def pair_couplings(
     fixed: Bool[Array, " n"] | None,
 ):
     """(a_ij, the couplings to unknown neighbours, diagonal) of the PPE operator A over the
-    unknown rows, without the gauge term: ``(A x)_i = d_i x_i - sum_j a_ij x_j`` with
-    ``d_i = sum_j a_ij`` over unknown and ``fixed`` neighbours (0 on other rows)."""
+    unknown rows: ``(A x)_i = d_i x_i - sum_j a_ij x_j`` with ``d_i = sum_j a_ij`` over
+    unknown and ``fixed`` neighbours (0 on other rows)."""
     a_ij = jnp.where(pairs.mask, -volume[:, None] * laplacian_coeff, 0.0)
     a_ij = jnp.where(unknown[:, None], a_ij, 0.0)
     to_unknown = jnp.where(pairs.gather(unknown), a_ij, 0.0)
@@ -65,34 +68,29 @@ def poisson_operator(
     unknown: Bool[Array, " n"],
     fixed: Bool[Array, " n"] | None,
 ):
-    """Return (matvec, diagonal, a_ij, to_unknown, gauge_weight) of the SPD PPE operator A
-    over the unknown rows (``to_unknown``: the couplings a_ij to unknown neighbours). Where
-    there is no Dirichlet row, A carries the rank-one gauge term ``w 1 1^T`` over the unknowns,
-    ``w = eps / n`` with eps the mean diagonal; ``gauge_weight`` is w, or None.
+    """Return (matvec, diagonal, a_ij, to_unknown, rows) of the PPE operator A.
+
+    ``rows`` are the unknowns with a coupling (``diagonal > 0``); every other row is the
+    identity (diagonal 1). A is symmetric positive definite when some row couples to a
+    Dirichlet particle, else positive semi-definite with the constants on ``rows`` as its null
+    space. ``to_unknown`` holds the couplings a_ij to unknown neighbours.
 
     Args:
         pairs: neighbour pairs.
         laplacian_coeff: c_ij = V_j F_ij (kappa_ij) from ``laplacian_coefficients``.
         volume: particle volumes V_i.
-        unknown: rows solved for; other rows are identity rows.
+        unknown: rows solved for.
         fixed: Dirichlet particles (their couplings add to the diagonal; their values go to
-            the right-hand side), or None: then the constant null space is removed.
+            the right-hand side), or None.
     """
     a_ij, to_unknown, diagonal = pair_couplings(pairs, laplacian_coeff, volume, unknown, fixed)
-    weight = None
-    if fixed is None:
-        n_unknown = jnp.maximum(jnp.sum(unknown), 1)
-        weight = jnp.sum(jnp.where(unknown, diagonal, 0.0)) / n_unknown**2  # mean diagonal / n
-        diagonal = diagonal + weight
-    diagonal = jnp.where(unknown, diagonal, 1.0)
+    rows = unknown & (diagonal > 0)
+    diagonal = jnp.where(rows, diagonal, 1.0)
 
     def matvec(x):
-        ax = laplacian_matvec(diagonal, to_unknown, pairs.index, x)
-        if weight is not None:
-            ax = ax + weight * (jnp.sum(jnp.where(unknown, x, 0.0)) - x)
-        return jnp.where(unknown, ax, x)
+        return jnp.where(rows, laplacian_matvec(diagonal, to_unknown, pairs.index, x), x)
 
-    return matvec, diagonal, a_ij, to_unknown, weight
+    return matvec, diagonal, a_ij, to_unknown, rows
 
 
 def laplacian_matvec(
@@ -136,24 +134,25 @@ def solve_pressure(
 
     Returns:
         (pressure, true relative residual |b - A p| / |b|); fixed rows keep their value,
-        other non-unknown rows are 0.
+        other rows outside ``poisson_operator``'s ``rows`` are 0.
     """
-    if grid is None:
-        return jacobi_scaled_solve(
-            pairs, laplacian_coeff, volume, source, unknown, x0, tol, maxiter, fixed
-        )
-    matvec, diagonal, a_ij, to_unknown, gauge_weight = poisson_operator(
+    matvec, diagonal, a_ij, to_unknown, rows = poisson_operator(
         pairs, laplacian_coeff, volume, unknown, fixed
     )
-    b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, unknown, x0, fixed)
-    precondition = multigrid.v_cycle_preconditioner(
-        grid, matvec, diagonal, to_unknown, unknown, gauge_weight
-    )
-    x, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
-    residual = relative_residual(matvec, x, b)
+    b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, rows, x0, fixed)
+    if grid is None:
+        p, residual = jacobi_scaled_solve(pairs, diagonal, to_unknown, rows, b, x0, tol, maxiter)
+    else:
+        precondition = multigrid.v_cycle_preconditioner(
+            grid, matvec, diagonal, to_unknown, rows, singular=fixed is None
+        )
+        p, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
+        residual = relative_residual(matvec, p, b)
     if fixed is not None:
-        x = jnp.where(fixed, p_fixed, x)
-    return x, residual
+        return jnp.where(fixed, p_fixed, p), residual
+    # the singular system's solutions differ by constants on the rows: the zero-mean one
+    mean = jnp.sum(jnp.where(rows, p, 0.0)) / jnp.maximum(jnp.sum(rows), 1)
+    return jnp.where(rows, p - mean, 0.0), residual
 
 
 def right_hand_side(pairs: Pairs, a_ij, volume, source, rows, x0, fixed):
@@ -169,36 +168,24 @@ def right_hand_side(pairs: Pairs, a_ij, volume, source, rows, x0, fixed):
     return b, jnp.where(rows, x0, 0.0), p_fixed
 
 
-def jacobi_scaled_solve(
-    pairs: Pairs, laplacian_coeff, volume, source, unknown, x0, tol, maxiter, fixed
-):
+def jacobi_scaled_solve(pairs: Pairs, diagonal, to_unknown, rows, b, x0, tol, maxiter):
     """Jacobi-preconditioned CG as plain CG on the symmetrically scaled system
     ``(S A S) y = S b``, ``S = D^-1/2``, ``p = S y`` (the same Krylov iterates; Saad 2003,
     Sec. 9.2): S A S has unit diagonal, so each iteration skips the preconditioner's pass
-    and the separate r . r of the stop test (CG tests r . r = r . z). Without Dirichlet rows
-    the singular, consistent system is solved as it is (CG stays in the range of S A S, to
-    which S b belongs) and p is then shifted to zero mean over the unknowns, instead of a
-    rank-one gauge term in every matvec. Rows without any coupling (a particle with no
-    unknown or Dirichlet neighbour) are left out: p = 0 there.
+    and the separate r . r of the stop test (CG tests r . r = r . z). Returns (p, the true
+    relative residual of A p = b).
     """
-    a_ij, to_unknown, diagonal = pair_couplings(pairs, laplacian_coeff, volume, unknown, fixed)
-    rows = unknown & (diagonal > 0)
-    root = jnp.sqrt(jnp.where(rows, diagonal, 1.0))
+    root = jnp.sqrt(diagonal)
     scale = jnp.where(rows, 1.0 / root, 0.0)
     coupling = scale[:, None] * to_unknown * pairs.gather(scale)
-    b, x0, p_fixed = right_hand_side(pairs, a_ij, volume, source, rows, x0, fixed)
 
-    def matvec(y):
+    def scaled_matvec(y):
         return y - jnp.sum(coupling * y[pairs.index], axis=1)
 
-    y, _ = jsl.cg(matvec, scale * b, x0=root * x0, tol=tol, atol=0.0, maxiter=maxiter)
+    y, _ = jsl.cg(scaled_matvec, scale * b, x0=root * x0, tol=tol, atol=0.0, maxiter=maxiter)
     # A p = S^-1 (S A S) y on the solved rows
-    residual = relative_residual(lambda v: root * matvec(v), y, b)
-    p = scale * y
-    if fixed is None:
-        mean = jnp.sum(jnp.where(unknown, p, 0.0)) / jnp.maximum(jnp.sum(unknown), 1)
-        return jnp.where(unknown, p - mean, 0.0), residual
-    return jnp.where(fixed, p_fixed, p), residual
+    residual = relative_residual(lambda v: root * scaled_matvec(v), y, b)
+    return scale * y, residual
 
 
 def relative_residual(matvec, x: Array, b: Array) -> Float[Array, ""]:

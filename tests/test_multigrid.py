@@ -21,7 +21,7 @@ def jittered_problem(name: str, values: dict):
 
 
 PROBLEMS = {
-    # closed box with walls (gauge, no Dirichlet row), spare inactive slots; 18 x 18 cells
+    # closed box with walls (singular: no Dirichlet row), spare inactive slots; 18 x 18 cells
     "cavity": ("lid-driven-cavity", {"nx": 40, "capacity": 2400}),
     # periodic box whose odd cell grid (19 x 19 -> 10 x 10) wraps at the coarse level too
     "periodic": ("taylor-green", {"nx": 50}),
@@ -40,7 +40,7 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
     """stencil_l x = P_l^T A P_l x for random coarse vectors, level by level."""
     _, state, config, pairs, volume, coeff, fixed, grid = problem
     unknown = state.is_fluid
-    matvec, diagonal, _, to_unknown, weight = pressure.poisson_operator(
+    matvec, diagonal, _, to_unknown, unknown = pressure.poisson_operator(
         pairs, coeff, volume, unknown, fixed
     )
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
@@ -52,13 +52,13 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
 
     # the rows of A P: (A P e)_i from the [N, 9] couplings equals the matvec of P e
     e = jnp.concatenate([jax.random.normal(jax.random.PRNGKey(5), (n_cells,)), jnp.zeros(1)])
-    pe, ape = multigrid.prolonged_product(levels[0], couplings, cell, unknown, weight)(e)
+    pe, ape = multigrid.prolonged_product(levels[0], couplings, cell, unknown)(e)
     expected_ape = jnp.where(unknown, matvec(pe), 0.0)
     np.testing.assert_allclose(
         ape, expected_ape, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(expected_ape)))
     )
 
-    def fine_galerkin(x_c):  # P^T A P x_c on the particles (A without the gauge's rank one)
+    def fine_galerkin(x_c):  # P^T A P x_c on the particles
         x = jnp.where(unknown, jnp.concatenate([x_c, jnp.zeros(1)])[cell], 0.0)
         ax = diagonal * x - jnp.sum(to_unknown * x[pairs.index], axis=1)
         return jnp.zeros(n_cells + 1).at[cell].add(jnp.where(unknown, ax, 0.0))[:-1]
@@ -84,11 +84,13 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
 def preconditioner(problem):
     _, state, config, pairs, volume, coeff, fixed, grid = problem
     unknown = state.is_fluid
-    matvec, diagonal, _, to_unknown, weight = pressure.poisson_operator(
+    matvec, diagonal, _, to_unknown, rows = pressure.poisson_operator(
         pairs, coeff, volume, unknown, fixed
     )
     return jax.jit(
-        multigrid.v_cycle_preconditioner(grid, matvec, diagonal, to_unknown, unknown, weight)
+        multigrid.v_cycle_preconditioner(
+            grid, matvec, diagonal, to_unknown, rows, singular=fixed is None
+        )
     )
 
 

@@ -18,11 +18,18 @@ def cavity_geometry():
     return p.scene, p.state, p.pairs, p.volume, p.coeff
 
 
-def test_operator_is_symmetric_positive_definite(cavity_geometry):
+@pytest.mark.parametrize("dirichlet", [False, True])
+def test_operator_is_symmetric_semi_definite_with_the_constants_as_null_space(
+    cavity_geometry, dirichlet
+):
+    """Without Dirichlet rows A is symmetric, x^T A x > 0 off the constants and A 1 = 0 on
+    the solved rows; with the top wall as Dirichlet rows, A 1 != 0 (definite)."""
     scene, state, pairs, volume, coeff = cavity_geometry
     unknown = state.is_fluid
+    fixed = state.is_wall & (state.position[:, 1] > 0.5) if dirichlet else None
     assert int(jnp.sum(~state.active)) > 0  # padded slots are part of the system
-    matvec, diagonal, _, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, None)
+    matvec, diagonal, _, _, rows = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
+    assert bool(jnp.all(rows == unknown))  # every fluid particle of the cavity is coupled
     keys = jax.random.split(jax.random.PRNGKey(0), 4)
     for kx, ky in (keys[:2], keys[2:]):
         x = jax.random.normal(kx, volume.shape)
@@ -30,7 +37,12 @@ def test_operator_is_symmetric_positive_definite(cavity_geometry):
         lhs, rhs = jnp.dot(matvec(x), y), jnp.dot(x, matvec(y))
         assert abs(float(lhs - rhs)) <= 1e-12 * abs(float(lhs))
         assert float(jnp.dot(x, matvec(x))) > 0
-    assert bool(jnp.all(diagonal > 0))
+    ones = jnp.where(rows, 1.0, 0.0)
+    on_rows = jnp.max(jnp.abs(jnp.where(rows, matvec(ones), 0.0)))
+    if dirichlet:
+        assert float(on_rows) > 0.1 * float(jnp.max(diagonal[rows]))
+    else:
+        assert float(on_rows) <= 1e-12 * float(jnp.max(diagonal[rows]))
 
 
 def test_projection_reduces_divergence(cavity_geometry):
@@ -87,9 +99,9 @@ def test_projection_reduces_divergence(cavity_geometry):
 
 @pytest.mark.parametrize("dirichlet", [False, True])
 def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
-    """The Jacobi path (plain CG on D^-1/2 A D^-1/2, no gauge term in its matvec) gives the
-    solution of the dense regularised system: the zero-mean one without Dirichlet rows, the
-    unique one with the top wall's particles as Dirichlet rows at p = 0.5."""
+    """The Jacobi path (plain CG on D^-1/2 A D^-1/2) gives the solution of the dense system:
+    the zero-mean one without Dirichlet rows, the unique one with the top wall's particles as
+    Dirichlet rows at p = 0.5."""
     scene, state, pairs, volume, coeff = cavity_geometry
     unknown = state.is_fluid
     top = state.is_wall & (state.position[:, 1] > 0.5)
@@ -101,13 +113,17 @@ def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
         pairs, coeff, volume, source, unknown=unknown, x0=x0, tol=1e-12, maxiter=5000, fixed=fixed
     )
     assert float(residual) <= 2e-12
-    matvec, _, a_ij, _, _ = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
+    matvec, _, a_ij, _, rows = pressure.poisson_operator(pairs, coeff, volume, unknown, fixed)
     dense = jax.vmap(matvec)(jnp.eye(volume.shape[0])).T
     b = jnp.where(unknown, -volume * source, 0.0)
     if dirichlet:
         b = b + jnp.sum(jnp.where(pairs.gather(fixed), a_ij, 0.0) * pairs.gather(x0), 1)
     else:
         b = jnp.where(unknown, b - jnp.sum(b) / jnp.sum(unknown), 0.0)
+        # A + u u^T (u: the rows' indicator) is definite; for b with zero mean its solution
+        # is A's zero-mean one
+        u = jnp.where(rows, 1.0, 0.0)
+        dense = dense + jnp.outer(u, u)
     expected = jnp.where(unknown, jnp.linalg.solve(dense, b), 0.0)
     scale = float(jnp.max(jnp.abs(expected)))
     np.testing.assert_allclose(jnp.where(unknown, p, 0.0), expected, rtol=0, atol=1e-9 * scale)
