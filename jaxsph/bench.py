@@ -9,6 +9,10 @@ steps understates what a run costs.) Then:
 
 * ``step_ms``: the whole step, a 10-step rollout / 10, median of ``repeats`` calls (what a run
   costs at that state; compile time excluded, reported apart);
+* ``steal_percent``: the share of the machine's CPU time that a virtual machine's host took
+  ("steal" in Linux's ``/proc/stat``; None elsewhere) while ``step_ms`` was timed. On the
+  2-core development VM the step's medians swung by 25 % with it (docs/speed.md): a bench
+  with steal above a few per cent measured the host, not the code;
 * the split of that fused step by phase, from a ``jax.profiler`` trace (``phase_times``):
   ``neighbors_ms`` (cell list, neighbour array), ``shifting_ms`` (when the scene shifts),
   ``ppe_ms`` (the step's CG solve, its preconditioner included), ``boundaries_ms`` (buffers,
@@ -190,6 +194,26 @@ def build(scene: str, n: int, precision: str, overrides: dict | None = None):
     return scenes.build(scene, values)
 
 
+def cpu_ticks() -> tuple[int, int] | None:
+    """(steal, total) CPU ticks of the whole machine since boot (Linux ``/proc/stat``: user,
+    nice, system, idle, iowait, irq, softirq, steal), or None where that is not available."""
+    try:
+        fields = pathlib.Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [int(f) for f in fields[1:9]]
+    return ticks[7], sum(ticks)
+
+
+def steal_percent(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """Per cent of the CPU time between two ``cpu_ticks`` readings that the host stole."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+
+
 def bench_case(
     scene: str,
     n: int,
@@ -211,7 +235,9 @@ def bench_case(
     state = built.state
     for _ in range(-(-warm_steps // TIMED_STEPS)):
         state, _, _ = compiled(state)
+    ticks = cpu_ticks()
     step_s = median_time(compiled, state, repeats=repeats) / TIMED_STEPS
+    steal = steal_percent(ticks, cpu_ticks())
 
     phases = phase_times(compiled, state, repeats=repeats)
     _, history, _ = compiled(state)
@@ -259,6 +285,7 @@ def bench_case(
         "cg_residual": residual,
         "step_ms": 1e3 * step_s,
         "us_per_particle_step": 1e6 * step_s / particles,
+        "steal_percent": steal,
         "neighbors_ms": 1e3 * phases["neighbours"],
         "operators_ms": 1e3 * phases["operators"],
         "ppe_ms": 1e3 * phases["ppe"],
@@ -279,6 +306,7 @@ COLUMNS = (
     ("precision", "precision", "{}"),
     ("step_ms", "step ms", "{:.1f}"),
     ("us_per_particle_step", "us/particle-step", "{:.2f}"),
+    ("steal_percent", "steal %", "{:.1f}"),
     ("neighbors_ms", "neighbours ms", "{:.1f}"),
     ("operators_ms", "operators ms", "{:.1f}"),
     ("ppe_ms", "PPE ms", "{:.1f}"),

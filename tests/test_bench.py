@@ -27,6 +27,7 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     assert row["diagnostics_ms"] > 0 and row["boundaries_ms"] == 0
     assert row["cg_residual"] <= 10 * row["cg_tol"]
     assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
+    assert row["steal_percent"] is None or 0 <= row["steal_percent"] <= 100
     # the single kernel sums, each with its ratio to the C figure of issue #5
     from jaxsph.bench import C_REFERENCE_MS
 
@@ -37,6 +38,17 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     assert steps[0].startswith("| N | precision | step ms") and len(steps) == 3
     assert kernels[0].startswith("| N | precision | neighbor list ms (x C)") and len(kernels) == 3
     assert kernels[2].count("x)") == len(C_REFERENCE_MS)
+
+
+def test_steal_percent_is_the_stolen_share_of_the_ticks_between_two_readings():
+    from jaxsph.bench import cpu_ticks, steal_percent
+
+    assert steal_percent((10, 1000), (35, 1100)) == pytest.approx(25.0)
+    assert steal_percent((10, 1000), (10, 1000)) is None  # no time passed
+    assert steal_percent(None, (35, 1100)) is None  # no /proc/stat
+    reading = cpu_ticks()
+    if reading is not None:  # Linux: steal is one of the counted fields
+        assert 0 <= reading[0] <= reading[1]
 
 
 @pytest.mark.parametrize(
