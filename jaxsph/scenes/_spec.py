@@ -369,9 +369,10 @@ def auto_max_neighbors(support_over_dx: float) -> int:
     up to a multiple of 4 (28 for Wendland C2 at h/dx 1.3, 64 for the quintic spline).
 
     At h/dx 1.3 a lattice particle has 20 neighbours; the most seen in runs is 25 (TGV nx 200
-    to t = 1, the D/dx 20 cylinder). Tight pays: every [N, K] array shrinks with K (TGV
-    N = 40,000: 131, 107, 83 ms per step at K = 32, 28, 24). Where a run needs more, the
-    driver raises it (``driver.raised_capacities``)."""
+    to t = 1, the D/dx 20 cylinder). Tight paid when this was chosen, every [N, K] array
+    shrinking with K (TGV N = 40,000: 131, 107, 83 ms per step at K = 32, 28, 24); the
+    twenty-third session's step took 98, 86 and 86 ms (one interleaved run), so nothing
+    tighter. Where a run needs more, the driver raises it (``driver.raised_capacities``)."""
     return 4 * math.ceil(1.3 * math.pi * support_over_dx**2 / 4 - 1e-9)
 
 
