@@ -238,12 +238,9 @@ def make_step(config: Config):
 
         # 2. pressure Poisson equation (seed Eq. 1)
         # u^{n+1} must be divergence-free at x^{n+1}, half a drift beyond x^{n+1/2}: moving
-        # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u). Both
-        # Jacobians (of u^n and u*) in one pass over the pairs.
-        both = jnp.concatenate([state.velocity, u_star], axis=1)
-        jac_both = operators.difference_gradient(pairs, both, volume, correction)
-        jac = jac_both[:, :2]
-        div = jnp.trace(jac_both[:, 2:], axis1=1, axis2=2)
+        # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u)
+        jac = operators.difference_gradient(pairs, state.velocity, volume, correction)
+        div = operators.divergence(pairs, u_star, volume, correction)
         strain = jnp.einsum("nab,nba->n", jac, jac)
         source = (
             params.density / dt * div

@@ -117,9 +117,7 @@ def difference_gradient(
     where XLA writes an [N, K, C] gather to memory and reads it back (0.95-0.97x the TGV
     step at N = 40,000).
     """
-    weight = pairs.gather(volume) * pairs.mask
-    grad_w = pairs.grad_w
-    weighted = (weight * grad_w[..., 0], weight * grad_w[..., 1])
+    weighted = gradient_weights(pairs, volume)
 
     def plain_gradient(f):
         df = pairs.gather(f) - f[:, None]
@@ -130,6 +128,13 @@ def difference_gradient(
         return plain if correction is None else apply_correction(correction, plain)
     plain = jnp.stack([plain_gradient(field[:, c]) for c in range(field.shape[1])], axis=1)
     return plain if correction is None else apply_correction(correction[:, None], plain)
+
+
+def gradient_weights(pairs: Pairs, volume: Float[Array, " n"]):
+    """The pair weights ``V_j grad W_ij`` as their x and y [N, K] arrays (zero where unused)."""
+    weight = pairs.gather(volume) * pairs.mask
+    grad_w = pairs.grad_w
+    return weight * grad_w[..., 0], weight * grad_w[..., 1]
 
 
 def apply_correction(correction: Float[Array, "... 2 2"], vector: Float[Array, "... 2"]):
@@ -187,8 +192,16 @@ def divergence(
     volume: Float[Array, " n"],
     correction: Float[Array, "n 2 2"] | None = None,
 ) -> Float[Array, " n"]:
-    """<div u>_i = sum_j V_j (u_j - u_i) . G_ij, the trace of ``difference_gradient``."""
-    return jnp.trace(difference_gradient(pairs, velocity, volume, correction), axis1=1, axis2=2)
+    """<div u>_i = sum_j V_j (u_j - u_i) . G_ij, the trace of ``difference_gradient``, as one
+    sum over the pairs (G_ij = L_i grad W_ij formed per pair from the row's L_i) instead of
+    the four sums of the Jacobian."""
+    wx, wy = gradient_weights(pairs, volume)
+    if correction is not None:
+        lxx, lxy = correction[:, 0, 0, None], correction[:, 0, 1, None]
+        lyx, lyy = correction[:, 1, 0, None], correction[:, 1, 1, None]
+        wx, wy = lxx * wx + lxy * wy, lyx * wx + lyy * wy
+    du = [pairs.gather(velocity[:, c]) - velocity[:, c, None] for c in range(2)]
+    return jnp.sum(du[0] * wx + du[1] * wy, axis=1)
 
 
 def laplacian_coefficients(

@@ -137,6 +137,14 @@ def test_divergence_of_linear_velocity_with_correction(jittered):
     np.testing.assert_allclose(jac, np.broadcast_to(a, jac.shape), atol=1e-10)
     plain = operators.divergence(pairs, u, volume)[interior]
     assert float(jnp.max(jnp.abs(plain - jnp.trace(a)))) > 1e-3  # uncorrected: not exact
+    # the one-sum divergence is the trace of the corrected Jacobian for any field
+    wavy = jnp.stack([jnp.sin(7 * x[:, 1]) * x[:, 0], jnp.cos(5 * x[:, 0] * x[:, 1])], axis=1)
+    for corr in (correction, None):
+        trace = jnp.trace(
+            operators.difference_gradient(pairs, wavy, volume, corr), axis1=1, axis2=2
+        )
+        div = operators.divergence(pairs, wavy, volume, corr)
+        np.testing.assert_allclose(div, trace, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(trace))))
 
 
 def test_correction_falls_back_to_identity_without_neighbours():
