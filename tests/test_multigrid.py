@@ -147,10 +147,13 @@ def test_multigrid_cg_reaches_the_jacobi_solution_in_fewer_iterations(name):
     assert float(jnp.max(jnp.abs(p_mg - reference))) < 1e-6 * scale
 
 
-def test_gradient_through_the_multigrid_solve_matches_finite_differences():
+@pytest.mark.parametrize("name", ["channel", "cavity"])
+def test_gradient_through_the_multigrid_solve_matches_finite_differences(name):
     """d/dtheta of sum(w p) with the volumes scaled by (1 + theta s): the adjoint solve of
-    custom_linear_solve is preconditioned by the same V-cycle."""
-    problem = ("channel", *jittered_problem(*PROBLEMS["channel"]))
+    custom_linear_solve is preconditioned by the same V-cycle; in the closed cavity the
+    system is singular, and the adjoint one is consistent because p is shifted to zero
+    mean after the solve."""
+    problem = (name, *jittered_problem(*PROBLEMS[name]))
     _, state, config, pairs, volume, coeff, fixed, grid = problem
     source = 1e3 * smooth_source(state)
     s = jnp.sin(7.0 * state.position[:, 1])
