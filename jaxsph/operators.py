@@ -139,12 +139,15 @@ def gradient_weights(pairs: Pairs, volume: Float[Array, " n"]):
 
 def apply_correction(correction: Float[Array, "... 2 2"], vector: Float[Array, "... 2"]):
     """L v per particle, written out (a batched 2 x 2 dot_general is a slow XLA loop)."""
-    return jnp.stack(
-        [
-            correction[..., 0, 0] * vector[..., 0] + correction[..., 0, 1] * vector[..., 1],
-            correction[..., 1, 0] * vector[..., 0] + correction[..., 1, 1] * vector[..., 1],
-        ],
-        axis=-1,
+    return jnp.stack(corrected_components(correction, vector[..., 0], vector[..., 1]), axis=-1)
+
+
+def corrected_components(correction: Float[Array, "... 2 2"], vx: Array, vy: Array):
+    """The x and y components of L v for v = (vx, vy), broadcast like ``correction[..., 0, 0]``
+    and ``vx``: kept apart, so that a pair loop that contracts them needs no stacked array."""
+    return (
+        correction[..., 0, 0] * vx + correction[..., 0, 1] * vy,
+        correction[..., 1, 0] * vx + correction[..., 1, 1] * vy,
     )
 
 
@@ -197,9 +200,7 @@ def divergence(
     the four sums of the Jacobian."""
     wx, wy = gradient_weights(pairs, volume)
     if correction is not None:
-        lxx, lxy = correction[:, 0, 0, None], correction[:, 0, 1, None]
-        lyx, lyy = correction[:, 1, 0, None], correction[:, 1, 1, None]
-        wx, wy = lxx * wx + lxy * wy, lyx * wx + lyy * wy
+        wx, wy = corrected_components(correction[:, None], wx, wy)
     du = [pairs.gather(velocity[:, c]) - velocity[:, c, None] for c in range(2)]
     return jnp.sum(du[0] * wx + du[1] * wy, axis=1)
 
