@@ -225,22 +225,23 @@ def find_neighbors(
     )
 
 
-_CHUNK = 8  # columns per bit chunk of the compaction
+_CHUNK = 12  # columns per bit chunk of the compaction
 _BITS = np.arange(2**_CHUNK)[:, None] >> np.arange(_CHUNK)[None, :] & 1
 _POPCOUNT = _BITS.sum(axis=1).astype(np.int32)  # set bits of each chunk value
-# _SELECT[b, r]: column of the r-th set bit of chunk value b
-_SELECT = np.array(
-    [np.pad(np.flatnonzero(bits), (0, _CHUNK - bits.sum())) for bits in _BITS], dtype=np.int32
-)
+# _SELECT[b, r]: column of the r-th set bit of chunk value b (r < its popcount; the unset
+# columns follow)
+_SELECT = np.argsort(1 - _BITS, axis=1, kind="stable").astype(np.int32)
 
 
 def _compact(within: Bool[Array, "n w"], k: int):
     """Columns of the first k True entries of each row, in column order, without a sort.
 
-    Each row is cut into chunks of 8 columns; a chunk's bits index tables of its popcount and
-    of the position of its r-th set bit. Output slot s lies in the last chunk whose exclusive
-    prefix count is <= s. Returns (columns [n, k], mask [n, k], True count per row [n]). About
-    2x faster than the row-wise sort it replaces (27 vs 42 ms at N = 40,000, 108 columns).
+    Each row is cut into chunks of 12 columns; a chunk's bits index tables of its popcount and
+    of the position of its r-th set bit (4,096 entries). Output slot s lies in the last chunk
+    whose exclusive prefix count is <= s. Returns (columns [n, k], mask [n, k], True count per
+    row [n]). About 2x faster than the row-wise sort it replaced (27 vs 42 ms at N = 40,000,
+    108 columns); 12-column chunks (9 per row there) instead of 8 (14) took the whole search to
+    0.88-0.91x (interleaved A/B, medians); 9 to 18 columns all measured within 0.82-0.91x.
     """
     n, width = within.shape
     chunks = jnp.pad(within, ((0, 0), (0, -width % _CHUNK))).reshape(n, -1, _CHUNK)
