@@ -179,6 +179,17 @@ def kernel_times(
     }
 
 
+def kernel_inputs(config, state, params):
+    """(neighbours, pair geometry, volumes, Laplacian coefficients) of ``state``: the inputs
+    of ``kernel_times`` and of the cold PPE solve."""
+    neighbors = find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, neighbors)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = particle_volume(config, state, rho, params)
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    return neighbors, pairs, volume, coeff
+
+
 def build(scene: str, n: int, precision: str, overrides: dict | None = None):
     """The scene at about ``n`` particles."""
     values = {"precision": precision, **(overrides or {})}
@@ -245,12 +256,8 @@ def bench_case(
 
     # the PPE alone from a cold start (jitted on its inputs: closed-over arrays would be
     # compiled in as constants, which XLA folds and fuses differently from the step)
-    neighbors = find_neighbors(config, state.position, state.active)
-    pairs = operators.pair_geometry(config, state.position, neighbors)
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = particle_volume(config, state, rho, params)
+    neighbors, pairs, volume, coeff = kernel_inputs(config, state, params)
     correction = correction_for(config, pairs, volume)
-    coeff = operators.laplacian_coefficients(config, pairs, volume)
     source = (
         params.density / params.dt * operators.divergence(pairs, state.velocity, volume, correction)
     )
