@@ -23,7 +23,8 @@ steps understates what a run costs.) Then:
 * ``ppe_cold_ms``: the step's PPE alone from a zero start (divergence of u as the source);
 * ``cg_residual``: the largest true relative residual of the timed steps;
 * ``kernel_times``: single kernel sums, each jitted on its own on the same state, against the
-  hand-written C figures of issue #5 (``C_REFERENCE_MS``).
+  hand-written C figures of issue #5 (``C_REFERENCE_MS``: fixed numbers, so the ratios drift
+  with the machine; ``experiments/c_ratios.py`` times a C reference beside them instead).
 
 Also XLA's memory estimate of the compiled rollout and its compile time. Benchmarks are never
 timed tests; the CLI is ``jaxsph bench``.
