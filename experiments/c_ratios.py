@@ -4,10 +4,10 @@ The issue's C figures (neighbour list 2.6-3.6 ms, density sum 1.6, Laplacian wit
 2.1, matvec 0.35 at N = 40,000) were measured once; this machine's speed drifts by 1.5x
 between hours (host steal, memory contention), so `jaxsph bench`'s "x C" columns drift with
 it. Here `c_reference/kernels.c` (gcc -O3 -march=native, with and without -ffast-math, the
-faster build per kernel; one core) and
-`bench.kernel_times` (JAX, jitted, the process's threads) run on the same mid-run TGV state in
-alternating rounds, and the ratios are taken round by round. The C results are checked against
-JAX's first: the same neighbour-pair count, density sum and Laplacian to 1e-10 (relative).
+faster build per kernel; one core) and `bench.kernel_times` (JAX, jitted, the process's
+threads) run on the same mid-run TGV state in alternating rounds, and the ratios are taken
+round by round. The C results are checked against JAX's first: the same neighbour-pair count,
+the density sum and the Laplacian to 1e-10 (relative), the matvec equal to minus the Laplacian.
 
     python experiments/c_ratios.py                     # N = 40,000, 5 rounds
     python experiments/c_ratios.py --n 10000 --rounds 3
@@ -18,7 +18,6 @@ Needs gcc (not a dependency of the package). Writes experiments/results/c_ratios
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import shutil
@@ -83,13 +82,11 @@ def write_input(path: pathlib.Path, config, state, volume) -> None:
 
 
 def jax_results(config, state, neighbors, volume):
-    """JAX's density sum and plain Morris Laplacian of the pressure, for the C check."""
-    plain = dataclasses.replace(config, laplacian_renormalised=False)
-    pairs = operators.pair_geometry(plain, state.position, neighbors)
-    rho = operators.summation_density(plain, pairs, state.mass, state.active)
-    coeff = operators.laplacian_coefficients(plain, pairs, volume)
-    f = state.pressure
-    lap = operators.row_sum(coeff * (f[:, None] - pairs.gather(f)))
+    """JAX's density sum and plain Morris Laplacian of the pressure (the bench's kernels), for
+    the C check."""
+    density, laplacian = bench.plain_kernels(config)
+    rho = density(state.position, neighbors, state.mass, state.active)
+    lap = laplacian(state.position, neighbors, volume, state.pressure)
     return np.asarray(rho), np.asarray(lap)
 
 

@@ -134,18 +134,10 @@ def phase_times(compiled, state, *, repeats: int) -> dict[str, float]:
     return totals
 
 
-def kernel_times(
-    config, state, neighbors, pairs, volume, coeff, *, repeats: int
-) -> dict[str, float]:
-    """Milliseconds of single kernel sums on ``state`` (with its neighbours, pair geometry,
-    volumes and Laplacian coefficients), each jitted on its own inputs:
-
-    * ``neighbor_list_ms``: ``find_neighbors`` (cell list, candidates, compaction);
-    * ``density_sum_ms``: pair distances and kernel values, then rho_i = sum_j m_j W_ij;
-    * ``laplacian_ms``: pair geometry, then the plain Morris Laplacian sum_j c_ij (f_i - f_j)
-      of the pressure (no renormalisation, as in the C code);
-    * ``laplacian_matvec_ms``: one PPE matvec with its precomputed pair coefficients.
-    """
+def plain_kernels(config):
+    """The density sum rho_i = m_i W(0) + sum_j m_j W_ij and the plain Morris Laplacian
+    sum_j V_j F_ij (f_i - f_j) (no renormalisation, as in the C code), each from positions and
+    neighbours: ``density(x, nbrs, mass, active)``, ``laplacian(x, nbrs, volume, f)``."""
     plain = dataclasses.replace(config, laplacian_renormalised=False)
 
     def density(x, nbrs, mass, active):
@@ -158,6 +150,22 @@ def kernel_times(
         coeff = operators.laplacian_coefficients(plain, pairs, volume)
         return operators.row_sum(coeff * (f[:, None] - pairs.gather(f)))
 
+    return density, laplacian
+
+
+def kernel_times(
+    config, state, neighbors, pairs, volume, coeff, *, repeats: int
+) -> dict[str, float]:
+    """Milliseconds of single kernel sums on ``state`` (with its neighbours, pair geometry,
+    volumes and Laplacian coefficients), each jitted on its own inputs:
+
+    * ``neighbor_list_ms``: ``find_neighbors`` (cell list, candidates, compaction);
+    * ``density_sum_ms``: pair distances and kernel values, then rho_i = sum_j m_j W_ij;
+    * ``laplacian_ms``: pair geometry, then the plain Morris Laplacian sum_j c_ij (f_i - f_j)
+      of the pressure (no renormalisation, as in the C code);
+    * ``laplacian_matvec_ms``: one PPE matvec with its precomputed pair coefficients.
+    """
+    density, laplacian = plain_kernels(config)
     x, active = state.position, state.active
     _, diagonal, _, coupling, _ = pressure.poisson_operator(
         pairs, coeff, volume, state.is_fluid, None
