@@ -5,12 +5,15 @@
  * and the field f), prints a JSON object of median milliseconds and the neighbour-pair count,
  * and writes the density sum, the Laplacian and the matvec (3 x n doubles) to OUTPUT for the
  * comparison with JAX's. Kernels, all float64 on one core:
- *   neighbor_list:     cell list by counting sort (cells of side >= the cutoff), each
- *                      particle's 3 x 3 cells scanned, hits written into K padded slots;
+ *   neighbor_list:     cell list by counting sort (cells of side >= the cutoff); particles
+ *                      in cell order scan their 3 x 3 cells as runs of the cell order (3
+ *                      away from periodic sides), periodic images as shifts of x_i, hits
+ *                      kept without a branch, written into K padded slots (sentinel n);
  *   density_sum:       rho_i = m_i W(0) + sum_j m_j W(r_ij), Wendland C2 in 2-D;
  *   laplacian:         the plain Morris Laplacian sum_j V_j F_ij (f_i - f_j) with the pair
  *                      geometry recomputed, F_ij = 2 r dW/dr / (r^2 + eta^2);
- *   laplacian_matvec:  y_i = d_i x_i + sum_k a_ik x_j with precomputed a_ik.
+ *   laplacian_matvec:  y_i = d_i x_i + sum_k a_ik x_j with a_ik the Laplacian's pair
+ *                      coefficients and d_i = -sum_k a_ik (so y = -Laplacian of x).
  * Build: gcc -O3 -march=native [-ffast-math] -o kernels kernels.c -lm (c_ratios.py builds both
  * and takes the faster per kernel: fast-math vectorises the pair sums' reductions, 1.5-2x, and
  * slows the neighbour scan, 1.3x); run: kernels INPUT REPEATS OUTPUT
