@@ -54,6 +54,13 @@ static inline double min_image(const Problem *p, int axis, double d) {
   return d;
 }
 
+/* |x_i - x_j|^2 with the minimum image on periodic axes. */
+static inline double pair_r2(const Problem *p, const double *x, int i, int j) {
+  double dx = min_image(p, 0, x[2 * i] - x[2 * j]);
+  double dy = min_image(p, 1, x[2 * i + 1] - x[2 * j + 1]);
+  return dx * dx + dy * dy;
+}
+
 /* Wendland C2 in 2-D: W = a (1 - q/2)^4 (1 + 2q), dW/dr = -5 a q (1 - q/2)^3 / h, q < 2. */
 static inline double wendland(double r, double h) {
   double q = r / h, a = 7.0 / (4.0 * M_PI * h * h);
@@ -67,6 +74,22 @@ static inline double wendland_dr(double r, double h) {
   if (q >= 2.0) return 0.0;
   double s = 1.0 - 0.5 * q;
   return -5.0 * a * q * s * s * s / h;
+}
+
+/* Morris pair coefficient V_j F_ij, F_ij = 2 r dW/dr / (r^2 + eta^2). */
+static inline double morris_coefficient(const Problem *p, double r2, double volume_j) {
+  double r = sqrt(r2);
+  return volume_j * 2.0 * r * wendland_dr(r, p->h) / (r2 + p->eta2);
+}
+
+/* The cell g (one coordinate) of a 3 x 3 block on the given axis, wrapped on a periodic axis
+ * with the shift of i's position that goes with the wrap; -1 beyond a bounded side. */
+static inline int block_cell(const Problem *p, int axis, int g, double *shift) {
+  int cells = axis ? p->ny : p->nx;
+  *shift = 0.0;
+  if (!p->periodic[axis]) return g < 0 || g >= cells ? -1 : g;
+  *shift = g < 0 ? p->length[axis] : (g >= cells ? -p->length[axis] : 0.0);
+  return (g + cells) % cells;
 }
 
 /* Scratch of the cell list, allocated once: cell of each particle, cell starts, particles in
@@ -105,23 +128,12 @@ static void neighbor_list(const Problem *p, const double *x, CellList *c, int *n
     int cx = q / p->ny, cy = q % p->ny, begin[9], end[9], nb = 0;
     double shift[9][2];
     for (int ox = -1; ox <= 1; ox++) {
-      int gx = cx + ox;
-      double sx = 0.0;
-      if (p->periodic[0]) {
-        sx = gx < 0 ? p->length[0] : (gx >= p->nx ? -p->length[0] : 0.0);
-        gx = (gx + p->nx) % p->nx;
-      } else if (gx < 0 || gx >= p->nx) {
-        continue;
-      }
+      double sx, sy;
+      int gx = block_cell(p, 0, cx + ox, &sx);
+      if (gx < 0) continue;
       for (int oy = -1; oy <= 1; oy++) {
-        int gy = cy + oy;
-        double sy = 0.0;
-        if (p->periodic[1]) {
-          sy = gy < 0 ? p->length[1] : (gy >= p->ny ? -p->length[1] : 0.0);
-          gy = (gy + p->ny) % p->ny;
-        } else if (gy < 0 || gy >= p->ny) {
-          continue;
-        }
+        int gy = block_cell(p, 1, cy + oy, &sy);
+        if (gy < 0) continue;
         int g = gx * p->ny + gy;
         /* a cell that continues the previous range (same shift): one longer range, so the
          * scan below runs over 3 ranges instead of 9 short ones away from periodic sides */
@@ -163,9 +175,7 @@ static void density_sum(const Problem *p, const double *x, const int *nbr, const
     double sum = self;
     for (int s = 0; s < count[i]; s++) {
       int j = nbr[(size_t)i * p->k + s];
-      double dx = min_image(p, 0, x[2 * i] - x[2 * j]);
-      double dy = min_image(p, 1, x[2 * i + 1] - x[2 * j + 1]);
-      sum += p->mass * wendland(sqrt(dx * dx + dy * dy), p->h);
+      sum += p->mass * wendland(sqrt(pair_r2(p, x, i, j)), p->h);
     }
     rho[i] = sum;
   }
@@ -177,10 +187,7 @@ static void laplacian(const Problem *p, const double *x, const int *nbr, const i
     double sum = 0.0;
     for (int s = 0; s < count[i]; s++) {
       int j = nbr[(size_t)i * p->k + s];
-      double dx = min_image(p, 0, x[2 * i] - x[2 * j]);
-      double dy = min_image(p, 1, x[2 * i + 1] - x[2 * j + 1]);
-      double r2 = dx * dx + dy * dy, r = sqrt(r2);
-      sum += volume[j] * 2.0 * r * wendland_dr(r, p->h) / (r2 + p->eta2) * (f[i] - f[j]);
+      sum += morris_coefficient(p, pair_r2(p, x, i, j), volume[j]) * (f[i] - f[j]);
     }
     out[i] = sum;
   }
@@ -254,10 +261,7 @@ int main(int argc, char **argv) {
       double coeff = 0.0;
       if (s < count[i]) {
         int j = nbr[(size_t)i * k + s];
-        double dx = min_image(&p, 0, x[2 * i] - x[2 * j]);
-        double dy = min_image(&p, 1, x[2 * i + 1] - x[2 * j + 1]);
-        double r2 = dx * dx + dy * dy, r = sqrt(r2);
-        coeff = volume[j] * 2.0 * r * wendland_dr(r, p.h) / (r2 + p.eta2);
+        coeff = morris_coefficient(&p, pair_r2(&p, x, i, j), volume[j]);
       }
       a[(size_t)i * k + s] = coeff;
       d -= coeff;
