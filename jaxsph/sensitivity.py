@@ -29,6 +29,7 @@ the velocities while the crossing stays between the same two bins, and NaN witho
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -318,8 +319,12 @@ def calibrate(
         )
         return optax.apply_updates(log_theta, updates), state, value
 
-    log_theta = {k: jnp.log(v) for k, v in theta.items()}
-    state = optimizer.init(log_theta)
+    # strongly typed carry: optax's state holds weakly typed scalars that the first updates
+    # make strong, and each change of type compiled ``step`` again (3 compilations, 19 s each,
+    # for the 16 x 16 TGV of the tests)
+    strong = functools.partial(jax.tree.map, lambda x: jnp.asarray(x, dtype=x.dtype))
+    log_theta = strong({k: jnp.log(v) for k, v in theta.items()})
+    state = strong(optimizer.init(log_theta))
     history = []
     for _ in range(iterations + 1):
         new_theta, new_state, value = step(log_theta, state)

@@ -141,14 +141,20 @@ def test_unknown_output_is_refused(tgv):
         sensitivity.output_fn(tgv, "cd_mean")
 
 
-def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv):
+def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv, caplog):
     """Inverse problem: the KE decay of Re 80 is the target; start at Re 120. L-BFGS with its
-    line search: measured 6 iterations (Adam at a fixed rate oscillated about Re 80 and met
-    the tolerance only when it happened to cross it: 34 or more than 50 iterations)."""
+    line search: measured 5-6 iterations (Adam at a fixed rate oscillated about Re 80 and met
+    the tolerance only when it happened to cross it: 34 or more than 50 iterations). Its
+    iteration is compiled once (optax's weakly typed state compiled it three times)."""
     f = jax.jit(sensitivity.output_fn(tgv, "kinetic_energy_decay"))
     target = float(f({"re": jnp.asarray(80.0)}))
-    result = sensitivity.calibrate(tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0})
+    with jax.log_compiles(True):
+        result = sensitivity.calibrate(
+            tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0}
+        )
     print("calibration:", result["iterations"], "iterations, Re =", result["theta"]["re"])
+    compiled = [r for r in caplog.records if r.getMessage().startswith("Compiling jit(step)")]
+    assert len(compiled) == 1
     assert abs(result["value"] / target - 1) < 1e-4
     assert result["theta"]["re"] == pytest.approx(80.0, rel=1e-3)
     assert result["iterations"] <= 12
