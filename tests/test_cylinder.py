@@ -20,13 +20,16 @@ def small():
     return scenes.build("cylinder", {**SMALL, "t_end": 3.0, "ramp_time": 0.5})
 
 
+# one compiled program per (config, step count), shared by the tests that call it
+_ROLLOUT = jax.jit(rollout, static_argnums=(0, 3))
+
+
 def run_steps(scene, params, n, state=None):
-    state = scene.state if state is None else state
-    return jax.jit(lambda s, p: rollout(scene.config, s, p, n))(state, params)
+    return _ROLLOUT(scene.config, scene.state if state is None else state, params, n)
 
 
 def test_force_on_cylinder_in_still_fluid_is_zero(small):
-    still = eqx.tree_at(lambda p: p.inflow_speed, small.params, jnp.asarray(0.0))
+    still = eqx.tree_at(lambda p: p.inflow_speed, small.params, 0 * small.params.inflow_speed)
     final, diags, _ = run_steps(small, still, 5)
     assert int(final.status) == 0
     force = np.abs(np.asarray(diags.force_pressure)) + np.abs(np.asarray(diags.force_viscous))

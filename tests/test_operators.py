@@ -1,5 +1,6 @@
 """Consistency of the SPH operators on disordered particles (validation ladder rung 1)."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -23,13 +24,24 @@ def jittered():
     rng = np.random.default_rng(0)
     x = lattice(NX, NX, dx) + rng.uniform(-0.2, 0.2, (NX * NX, 2)) * dx
     x = jnp.asarray(np.mod(x, 1.0))
-    active = jnp.ones(NX * NX, dtype=bool)
-    nbrs = find_neighbors(config, x, active)
-    assert int(nbrs.status) == 0
-    pairs = operators.pair_geometry(config, x, nbrs)
     mass = jnp.full(NX * NX, lattice_mass(config, 1.0))
-    rho = operators.summation_density(config, pairs, mass, active)
+    status, pairs, rho = geometry(config, x, mass)
+    assert int(status) == 0
     return config, x, pairs, mass, rho, mass / rho
+
+
+def geometry(config, x, mass):
+    """(neighbour status, pairs, summation density) of all of x in one jitted call (op by
+    op, each primitive compiled on its own: 10-18 s for these few hundred particles)."""
+
+    @jax.jit
+    def run(x, mass):
+        active = jnp.ones(x.shape[0], dtype=bool)
+        nbrs = find_neighbors(config, x, active)
+        pairs = operators.pair_geometry(config, x, nbrs)
+        return nbrs.status, pairs, operators.summation_density(config, pairs, mass, active)
+
+    return run(x, mass)
 
 
 def test_corrected_gradient_is_exact_for_linear_fields(jittered):
@@ -98,8 +110,7 @@ def test_renormalised_laplacian_is_exact_for_quadratics_on_lattice():
             laplacian_renormalised=renorm,
         )
         x = jnp.asarray(lattice(NX, NX, dx))
-        nbrs = find_neighbors(config, x, jnp.ones(NX * NX, dtype=bool))
-        pairs = operators.pair_geometry(config, x, nbrs)
+        _, pairs, _ = geometry(config, x, jnp.ones(NX * NX))
         volume = jnp.full(NX * NX, dx * dx / 1.0)
         coeff = operators.laplacian_coefficients(config, pairs, volume)
         # f_j - f_i = |x_j - x_i|^2 around each particle
@@ -117,10 +128,7 @@ def test_summation_density_of_full_lattice_is_rest_density():
         capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
     )
     x = jnp.asarray(lattice(NX, NX, dx))
-    active = jnp.ones(NX * NX, dtype=bool)
-    pairs = operators.pair_geometry(config, x, find_neighbors(config, x, active))
-    mass = jnp.full(NX * NX, lattice_mass(config, 1.7))
-    rho = operators.summation_density(config, pairs, mass, active)
+    _, _, rho = geometry(config, x, jnp.full(NX * NX, lattice_mass(config, 1.7)))
     np.testing.assert_allclose(rho, 1.7, rtol=1e-12)
 
 
@@ -150,8 +158,7 @@ def test_divergence_of_linear_velocity_with_correction(jittered):
 def test_correction_falls_back_to_identity_without_neighbours():
     config = Config(capacity=3, dx=0.1, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(False,) * 2)
     x = jnp.array([[0.1, 0.1], [0.5, 0.5], [0.9, 0.9]])  # isolated particles
-    active = jnp.ones(3, dtype=bool)
-    pairs = operators.pair_geometry(config, x, find_neighbors(config, x, active))
+    _, pairs, _ = geometry(config, x, jnp.full(3, 1e-2))
     correction = operators.correction_matrix(pairs, jnp.full(3, 0.01))
     np.testing.assert_array_equal(correction, np.broadcast_to(np.eye(2), (3, 2, 2)))
 
