@@ -39,45 +39,44 @@ def problem(request):
 def test_coarse_stencils_are_the_galerkin_products(problem):
     """stencil_l x = P_l^T A P_l x for random coarse vectors, level by level."""
     _, state, config, pairs, volume, coeff, fixed, grid = problem
-    unknown = state.is_fluid
-    matvec, diagonal, _, to_unknown, unknown = pressure.poisson_operator(
-        pairs, coeff, volume, unknown, fixed
-    )
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
-    cell = jnp.where(unknown, grid.cell, n_cells)
-    couplings = multigrid.cell_couplings(diagonal, to_unknown, grid.block, unknown)
-    stencils = multigrid.galerkin_stencils(levels, couplings, cell)
-    key = jax.random.PRNGKey(0)
 
-    # the rows of A P: (A P e)_i from the [N, 9] couplings equals the matvec of P e
-    e = jnp.concatenate([jax.random.normal(jax.random.PRNGKey(5), (n_cells,)), jnp.zeros(1)])
-    pe, ape = multigrid.prolonged_product(levels[0], couplings, cell, unknown)(e)
-    expected_ape = jnp.where(unknown, matvec(pe), 0.0)
-    np.testing.assert_allclose(
-        ape, expected_ape, rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(expected_ape)))
-    )
-
-    def fine_galerkin(x_c):  # P^T A P x_c on the particles
+    @jax.jit  # one program (op by op, each primitive compiled on its own: 2-3x the time)
+    def products(key):
+        matvec, diagonal, _, to_unknown, unknown = pressure.poisson_operator(
+            pairs, coeff, volume, state.is_fluid, fixed
+        )
+        cell = jnp.where(unknown, grid.cell, n_cells)
+        couplings = multigrid.cell_couplings(diagonal, to_unknown, grid.block, unknown)
+        stencils = multigrid.galerkin_stencils(levels, couplings, cell)
+        # the rows of A P: (A P e)_i from the [N, 9] couplings equals the matvec of P e
+        key, sub = jax.random.split(key)
+        e = jnp.concatenate([jax.random.normal(sub, (n_cells,)), jnp.zeros(1)])
+        pe, ape = multigrid.prolonged_product(levels[0], couplings, cell, unknown)(e)
+        checks = [(ape, jnp.where(unknown, matvec(pe), 0.0))]
+        # P^T A P x_c on the particles against the finest stencil
+        key, sub = jax.random.split(key)
+        x_c = jax.random.normal(sub, (n_cells,))
         x = jnp.where(unknown, jnp.concatenate([x_c, jnp.zeros(1)])[cell], 0.0)
         ax = diagonal * x - jnp.sum(to_unknown * x[pairs.index], axis=1)
-        return jnp.zeros(n_cells + 1).at[cell].add(jnp.where(unknown, ax, 0.0))[:-1]
+        fine_galerkin = jnp.zeros(n_cells + 1).at[cell].add(jnp.where(unknown, ax, 0.0))[:-1]
+        checks.append((multigrid.stencil_apply(levels[0], stencils[0], x_c), fine_galerkin))
+        # each coarser stencil against the restriction of the finer one's product
+        pairs_of_levels = zip(levels, levels[1:], stencils, stencils[1:], strict=False)
+        for fine, coarse, s_fine, s_coarse in pairs_of_levels:
+            key, sub = jax.random.split(key)
+            y = jax.random.normal(sub, (coarse.size,))
+            expected = multigrid.restrict(
+                fine, multigrid.stencil_apply(fine, s_fine, y[jnp.asarray(fine.parent)])
+            )
+            checks.append((multigrid.stencil_apply(coarse, s_coarse, y), expected))
+        return checks
 
-    x_c = jax.random.normal(key, (n_cells,))
-    expected = fine_galerkin(x_c)
-    got = multigrid.stencil_apply(levels[0], stencils[0], x_c)
-    np.testing.assert_allclose(
-        got, expected, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(expected)))
-    )
-    pairs_of_levels = zip(levels, levels[1:], stencils, stencils[1:], strict=False)
-    for fine, coarse, s_fine, s_coarse in pairs_of_levels:
-        key, sub = jax.random.split(key)
-        y = jax.random.normal(sub, (coarse.size,))
-        expected = multigrid.restrict(
-            fine, multigrid.stencil_apply(fine, s_fine, y[jnp.asarray(fine.parent)])
-        )
-        got = multigrid.stencil_apply(coarse, s_coarse, y)
-        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-11 * float(jnp.max(jnp.abs(got))))
+    checks = products(jax.random.PRNGKey(0))
+    for level, (got, expected) in enumerate(checks):
+        atol = (1e-12 if level == 0 else 1e-11) * float(jnp.max(jnp.abs(expected)))
+        np.testing.assert_allclose(got, expected, rtol=0, atol=atol, err_msg=f"check {level}")
     assert len(levels) >= 2 and levels[-1].size <= multigrid.COARSEST_CELLS
 
 
@@ -165,10 +164,10 @@ def test_gradient_through_the_multigrid_solve_matches_finite_differences(name):
         p, _ = solve(problem, source, use_grid=use_grid, tol=1e-12, maxiter=5000, coeff=c, volume=v)
         return jnp.sum(jnp.where(state.is_fluid, w * p, 0.0))
 
-    grad_mg = float(jax.grad(objective)(0.0, True))
-    grad_jacobi = float(jax.grad(objective)(0.0, False))
-    step = 1e-5
-    fd = (objective(step, True) - objective(-step, True)) / (2 * step)
+    grad = jax.jit(jax.grad(objective), static_argnums=1)
+    grad_mg, grad_jacobi = float(grad(0.0, True)), float(grad(0.0, False))
+    step, value = 1e-5, jax.jit(objective, static_argnums=1)
+    fd = (value(step, True) - value(-step, True)) / (2 * step)
     assert abs(grad_mg - grad_jacobi) <= 1e-8 * abs(grad_jacobi)
     assert abs(grad_mg - float(fd)) <= 1e-6 * abs(grad_mg)
 
