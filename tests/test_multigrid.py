@@ -42,7 +42,7 @@ def test_coarse_stencils_are_the_galerkin_products(problem):
     levels = multigrid.hierarchy(grid.shape, grid.periodic)
     n_cells = levels[0].size
 
-    @jax.jit  # one program (op by op, each primitive compiled on its own: 2-3x the time)
+    @jax.jit  # one program (op by op, each primitive compiled on its own: about 4x the time)
     def products(key):
         matvec, diagonal, _, to_unknown, unknown = pressure.poisson_operator(
             pairs, coeff, volume, state.is_fluid, fixed
