@@ -166,7 +166,8 @@ def test_gradient_through_the_multigrid_solve_matches_finite_differences(name):
 
     grad = jax.jit(jax.grad(objective), static_argnums=1)
     grad_mg, grad_jacobi = float(grad(0.0, True)), float(grad(0.0, False))
-    step, value = 1e-5, jax.jit(objective, static_argnums=1)
+    value = jax.jit(objective, static_argnums=1)
+    step = 1e-5
     fd = (value(step, True) - value(-step, True)) / (2 * step)
     assert abs(grad_mg - grad_jacobi) <= 1e-8 * abs(grad_jacobi)
     assert abs(grad_mg - float(fd)) <= 1e-6 * abs(grad_mg)

@@ -1,5 +1,7 @@
 """Consistency of the SPH operators on disordered particles (validation ladder rung 1)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -100,19 +102,14 @@ def test_blend_interpolates_between_sum_and_corrected(jittered):
 def test_renormalised_laplacian_is_exact_for_quadratics_on_lattice():
     """Morris Laplacian of |x - x_i|^2 is 2 d = 4; the renormalised one hits it exactly."""
     dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    _, pairs, _ = geometry(config, jnp.asarray(lattice(NX, NX, dx)), jnp.ones(NX * NX))
+    volume = jnp.full(NX * NX, dx * dx / 1.0)
     for renorm, tol in ((True, 1e-3), (False, 0.1)):
-        config = Config(
-            capacity=NX * NX,
-            dx=dx,
-            lower=(0.0, 0.0),
-            upper=(1.0, 1.0),
-            periodic=(True, True),
-            laplacian_renormalised=renorm,
-        )
-        x = jnp.asarray(lattice(NX, NX, dx))
-        _, pairs, _ = geometry(config, x, jnp.ones(NX * NX))
-        volume = jnp.full(NX * NX, dx * dx / 1.0)
-        coeff = operators.laplacian_coefficients(config, pairs, volume)
+        renormalised = dataclasses.replace(config, laplacian_renormalised=renorm)
+        coeff = operators.laplacian_coefficients(renormalised, pairs, volume)
         # f_j - f_i = |x_j - x_i|^2 around each particle
         lap = jnp.sum(coeff * (0.0 - pairs.dist**2), axis=1)
         error = float(jnp.max(jnp.abs(lap - 4.0)) / 4.0)
