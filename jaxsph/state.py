@@ -61,7 +61,9 @@ STATUS_ADVICE = {
     Status.CELL_OVERFLOW: "a cell held more particles than cell_capacity; raise cell_capacity",
     Status.CG_NOT_CONVERGED: "the pressure Poisson solve did not reach its tolerance; "
     "raise cg_maxiter or cg_tol",
-    Status.OUT_OF_DOMAIN: "a fluid particle left the domain (it crossed a wall)",
+    Status.OUT_OF_DOMAIN: "a fluid particle left the fluid region (beyond the box, or more "
+    "than dx / 2 inside a body or wall); reduce the time step factor (cfl) or raise the "
+    "resolution",
     Status.CAPACITY_OVERFLOW: "no free slot for a new particle; raise capacity",
     Status.DENSITY_ERROR: "a fluid particle's summation density left rho0 by more than "
     "max_density_error (particles clumped or separated); enable shifting, raise alpha or "

@@ -271,3 +271,47 @@ def test_outflow_moves_parallel_with_the_row_mean_of_the_fluid_upstream(small):
     expected = np.where(rows % 2 == 0, 1.0 + (rows + 0.5) * config.dx, 0.0)
     np.testing.assert_allclose(u[outflow, 0], expected, rtol=1e-12)
     assert np.all(u[outflow, 1] == 0.0)
+
+
+def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where(small):
+    """``health_bits`` flags a fluid particle more than dx / 2 inside a solid or beyond the
+    box (not one just inside the surface), and the message names the solid and the depth."""
+    config, state = small.config, small.state
+    fluid = np.nonzero(np.asarray(state.kind) == Kind.FLUID)[0]
+    disk = next(s for s in config.solids if type(s).__name__ == "Disk")
+    centre = np.asarray(disk.center)
+
+    def bits(x):
+        zero = jnp.zeros((), x.dtype)
+        return int(integrate.health_bits(config, state, x, state.velocity, zero, zero))
+
+    def moved(i, to):
+        return state.position.at[i].set(jnp.asarray(to, state.position.dtype))
+
+    def stopped(x):  # the state as the step that flagged it returns it
+        escaped = jnp.asarray(Status.OUT_OF_DOMAIN, state.status.dtype)
+        return eqx.tree_at(lambda s: (s.position, s.status), state, (x, escaped))
+
+    assert bits(state.position) == 0
+    # 0.4 dx inside the surface: within the tolerance; 0.6 dx: escaped
+    shallow = centre + [disk.radius - 0.4 * config.dx, 0.0]
+    assert bits(moved(fluid[0], shallow)) == 0
+    deep = moved(fluid[0], centre + [disk.radius - 0.6 * config.dx, 0.0])
+    assert bits(deep) == Status.OUT_OF_DOMAIN
+    message = driver.failure_message(
+        config,
+        stopped(deep),
+        {"status": np.asarray([0, int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1, 0.2])},
+    )
+    assert "run stopped at step 2 (t = 0.2)" in message and "reduce the time step" in message
+    assert f"index {fluid[0]} (1 of 1)" in message and "0.6 dx inside solid" in message
+    assert "Disk(" in message
+    # beyond the box on the bounded x axis
+    past = moved(fluid[1], [config.upper[0] + config.dx, float(state.position[fluid[1], 1])])
+    assert bits(past) == Status.OUT_OF_DOMAIN
+    message = driver.failure_message(
+        config,
+        stopped(past),
+        {"status": np.asarray([int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1])},
+    )
+    assert f"index {fluid[1]} (1 of 1)" in message and "beyond the box's x range" in message
