@@ -44,9 +44,17 @@ def parse_assignments(items: list[str]) -> dict[str, str]:
 
 def cmd_scenes(args) -> int:
     print("presets (--preset NAME, applied before --set):")
+
+    def shown(values):
+        return ", ".join(f"{k}={v}" for k, v in values.items()) or "the defaults"
+
     for name, values in scenes.PRESETS.items():
-        shown = ", ".join(f"{k}={v}" for k, v in values.items()) or "the defaults"
-        print(f"    {name}: {shown}")
+        own = [
+            f"{s}: {shown(spec.presets[name])}"
+            for s, spec in scenes.SCENES.items()
+            if name in spec.presets
+        ]
+        print(f"    {name}: {shown(values)}" + (f" ({'; '.join(own)})" if own else ""))
     print()
     for name, spec in scenes.SCENES.items():
         print(f"{name}: {spec.doc}")

@@ -3,6 +3,7 @@ compiled; ``jaxsph scenes`` lists every parameter; a small run writes its output
 run exits 3 and still leaves a summary."""
 
 import contextlib
+import dataclasses
 import io as stdio
 import json
 import subprocess
@@ -137,6 +138,7 @@ def test_scenes_lists_every_scene_and_parameter(capsys):
             listed[current].append(line.split()[0])
     presets = listed.pop("presets (--preset NAME, applied before --set)")
     assert [line.rstrip(":") for line in presets] == list(scenes.PRESETS)
+    assert "fast: precision=float32, cfl=0.5, shifting_order=1 (cylinder: precision=float32)" in out
     assert list(listed) == list(scenes.SCENES)
     for name, spec in scenes.SCENES.items():
         assert listed[name] == [p.name for p in spec.parameters]
@@ -244,6 +246,16 @@ def test_presets_apply_before_the_users_overrides():
     assert scenes.SCENES[TGV].resolve({})["preset"] == "balanced"
     with pytest.raises(scenes.ParameterError, match="parameter 'preset' must be one of"):
         scenes.SCENES[TGV].resolve({"preset": "ludicrous"})
+    # a scene's own preset replaces the shared one; the others stay shared
+    cylinder = scenes.SCENES["cylinder"]
+    defaults = cylinder.defaults
+    fast = cylinder.resolve({"preset": "fast"})
+    assert fast["precision"] == "float32" != defaults["precision"]
+    assert all(fast[k] == defaults[k] for k in ("cfl", "shifting_order"))
+    accurate = cylinder.resolve({"preset": "accurate"})
+    assert all(accurate[k] == v for k, v in scenes.PRESETS["accurate"].items())
+    with pytest.raises(ValueError, match=r"replaces unknown presets \['quick'\]"):
+        dataclasses.replace(cylinder, presets={"quick": {}})
 
 
 def test_cli_preset_reaches_the_summary(tmp_path, capsys):

@@ -54,6 +54,12 @@ SCENES: dict[str, SceneSpec] = {
         doc="flow past a cylinder in a channel with inflow/outflow buffers (the seed paper)",
         parameters=cylinder.parameters(),
         build=cylinder.build,
+        # The shared fast (float32, cfl 0.5, first-order shift transfer) stopped the cylinder
+        # at D/dx 5 (Re 40 and 100: a particle inside the body) and 6 (Re 100: CG short of its
+        # tolerance); float32 alone finished every run of both trades, at 0.63x the cost per
+        # step (Re 100, D/dx 8, interleaved), St within 3 % of the defaults' (docs/speed.md,
+        # "The trade for the cylinder at Re 100")
+        presets={"fast": {"precision": "float32"}},
     ),
 }
 

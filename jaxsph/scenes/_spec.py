@@ -268,10 +268,23 @@ class Scene:
 
 @dataclasses.dataclass(frozen=True)
 class SceneSpec:
+    """A scene: its parameters and builder. ``presets`` replaces entries of ``PRESETS`` where
+    the scene's own measured trade put them elsewhere (the cylinder's ``fast``)."""
+
     name: str
     doc: str
     parameters: tuple[Parameter, ...]
     build: Callable[[dict], Scene]
+    presets: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        unknown = set(self.presets) - set(PRESETS)
+        if unknown:
+            raise ValueError(f"scene {self.name!r} replaces unknown presets {sorted(unknown)}")
+
+    def preset(self, name: str) -> dict[str, Any]:
+        """The values of preset ``name`` for this scene."""
+        return self.presets.get(name, PRESETS[name])
 
     @property
     def defaults(self) -> dict:
@@ -289,7 +302,7 @@ class SceneSpec:
             raise ParameterError(
                 f"parameter 'preset' must be one of {', '.join(PRESETS)}; got {preset!r}"
             )
-        values.update({k: v for k, v in PRESETS[preset].items() if k in by_name})
+        values.update({k: v for k, v in self.preset(preset).items() if k in by_name})
         values["preset"] = preset
         for key, raw in overrides.items():
             if key not in by_name:
