@@ -1,25 +1,34 @@
 """The speed-accuracy trade (issue #5): error against wall time after compilation, over
 resolution, precision, CG tolerance, time-step factor, shifting and kernel; the Pareto front;
-the presets' points. Taylor-Green: velocity error at t = 1 (Re 100). Cylinder (``--scene
-cylinder``): |L/D - 2.24| / 2.24 at Re 40 (2.24: the middle of the 2.13-2.35 reference band of
-``wake_length.csv``), the 4 D + 8 D x 8 D channel (blockage 0.125), t = 40, so the error
-includes the confinement's bias, which no numerical setting removes.
+the presets' points. Three studies (``--scene``):
 
-For each nx, one factor at a time around the default numerics (float64, cg_tol 1e-8, cfl
-0.25, shifting C = 0.2 with the scene's transfer order (1 for TGV, 2 for the cylinder), Wendland
-C2, h/dx 1.3), plus the three presets and the other shifting order. Each run's wall time is
-``run_time_s`` of summary.json (compile excluded; one run each, so expect ~10 % noise on this
-2-core machine). Writes experiments/results/pareto.csv and pareto.png.
+* ``taylor-green``: velocity error at t = 1 (Re 100).
+* ``cylinder``: |L/D - 2.24| / 2.24 at Re 40 (2.24: the middle of the 2.13-2.35 reference
+  band of ``wake_length.csv``), the 4 D + 8 D x 8 D channel (blockage 0.125), t = 40, so the
+  error includes the confinement's bias, which no numerical setting removes.
+* ``cylinder-strouhal``: |St - St_W| / St_W at Re 100 against Williamson's (1988) fit
+  (0.1643, ``strouhal_williamson.csv``), in the 10 D + 12 D x 20 D channel of the validation
+  runs (blockage 0.05, which raises St by about 1 % at D/dx 20, docs/cylinder.md), shedding
+  triggered by the rotation pulse (kick 1) and St over t = 25-45 (docs/cylinder.md,
+  "Triggering the shedding": within 0.5 % of a 30 D/U window).
+
+For each resolution, one factor at a time around the default numerics (float64, cg_tol 1e-8,
+cfl 0.25, shifting C = 0.2 with the scene's transfer order (1 for TGV, 2 for the cylinder),
+Wendland C2, h/dx 1.3), plus the three presets and the other shifting order. Each run's wall
+time is ``run_time_s`` of summary.json (compile excluded; one run each, so expect ~10 % noise on
+this 2-core machine). Writes experiments/results/<name>.csv and <name>.png.
 
     python experiments/pareto.py                 # nx 25, 50, 100 (~10 min)
     python experiments/pareto.py --nx 25 50
     python experiments/pareto.py --scene cylinder --nx 5 6   # D/dx (~15 min)
+    python experiments/pareto.py --scene cylinder-strouhal --nx 5 6 8   # D/dx (~1 h)
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import pathlib
 
 import jaxsph
@@ -39,29 +48,73 @@ VARIANTS = {
     "quintic": {"kernel": "quintic_spline"},
     "cubic": {"kernel": "cubic_spline"},
     "float32, cfl 0.5": {"precision": "float32", "cfl": 0.5},
+    # the shared fast preset, where a scene has its own (scenes.SCENES[...].presets)
+    "shared fast": PRESETS["fast"],
 }
-# the 4 D + 8 D x 8 D channel (blockage 0.125) of docs/speed.md, "The trade for the cylinder"
-CYLINDER = {"re": 40.0, "width": 8.0, "t_end": 40.0, "average_window": 10.0}
-SCENE_VARIANTS = {  # each scene's default shifting order is not a variant of its own
-    "taylor-green": tuple(k for k in VARIANTS if k != "shifting order 1"),
-    "cylinder": (
-        "float32",
-        "cg_tol 1e-4",
-        "cg_tol 1e-6",
-        "cfl 0.5",
-        "cfl 0.125",
-        "shifting order 1",
+CYLINDER_VARIANTS = (  # the cylinder's fast preset is float32 alone
+    "shared fast",
+    "cg_tol 1e-4",
+    "cg_tol 1e-6",
+    "cfl 0.5",
+    "cfl 0.125",
+    "shifting order 1",
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Study:
+    """One trade study: scene, resolution parameter, fixed parameters, error measure."""
+
+    scene: str
+    size: str  # the resolution parameter
+    fixed: dict
+    variants: tuple[str, ...]  # keys of VARIANTS (each scene's default order is not one)
+    resolutions: tuple[int, ...]
+    error: str  # the error column
+    title: str
+    # (metric, reference): error = |metric - reference| / reference; None: the scene's own
+    reference: tuple[str, float] | None = None
+
+
+STUDIES = {
+    "taylor-green": Study(
+        scene="taylor-green",
+        size="nx",
+        fixed={},
+        variants=tuple(k for k in VARIANTS if k not in ("shifting order 1", "shared fast")),
+        resolutions=(25, 50, 100),
+        error="velocity_l2_rel_error",
+        title="Taylor-Green, Re 100",
     ),
-}
-WAKE_LENGTH_RE40 = 2.24  # middle of the 2.13-2.35 band (wake_length.csv)
-SCENE_SETUP = {
-    # scene: (resolution parameter, fixed parameters, error column, plot title)
-    "taylor-green": ("nx", {}, "velocity_l2_rel_error", "Taylor-Green, Re 100"),
-    "cylinder": (
-        "resolution",
-        CYLINDER,
-        "wake_length_rel_error",
-        "cylinder, Re 40, blockage 0.125",
+    # the 4 D + 8 D x 8 D channel (blockage 0.125) of docs/speed.md, "The trade for the cylinder"
+    "cylinder": Study(
+        scene="cylinder",
+        size="resolution",
+        fixed={"re": 40.0, "width": 8.0, "t_end": 40.0, "average_window": 10.0},
+        variants=CYLINDER_VARIANTS,
+        resolutions=(5, 6),
+        error="wake_length_rel_error",
+        title="cylinder, Re 40, blockage 0.125",
+        reference=("wake_length_over_d", 2.24),  # middle of the 2.13-2.35 band
+    ),
+    # the validation channel of docs/cylinder.md, kicked, St over t = 25-45
+    "cylinder-strouhal": Study(
+        scene="cylinder",
+        size="resolution",
+        fixed={
+            "re": 100.0,
+            "upstream": 10.0,
+            "downstream": 12.0,
+            "width": 20.0,
+            "kick": 1.0,
+            "t_end": 45.0,
+            "average_window": 20.0,
+        },
+        variants=(*CYLINDER_VARIANTS, "no shifting", "cubic", "quintic"),
+        resolutions=(5, 6, 8),
+        error="strouhal_rel_error",
+        title="cylinder, Re 100, blockage 0.05: St against Williamson",
+        reference=("strouhal", -3.3265 / 100 + 0.1816 + 1.6e-4 * 100),  # Williamson 1988
     ),
 }
 
@@ -79,20 +132,20 @@ def pareto_front(rows: list[dict], error: str) -> list[dict]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", choices=tuple(SCENE_SETUP), default="taylor-green")
+    parser.add_argument("--scene", choices=tuple(STUDIES), default="taylor-green")
     parser.add_argument("--nx", type=int, nargs="+", help="resolutions (nx or D/dx)")
     args = parser.parse_args()
-    size, fixed, error, title = SCENE_SETUP[args.scene]
-    resolutions = args.nx or ([25, 50, 100] if args.scene == "taylor-green" else [5, 6])
-    variants = [(k, VARIANTS[k]) for k in SCENE_VARIANTS[args.scene]]
+    study = STUDIES[args.scene]
+    error = study.error
+    variants = [(k, VARIANTS[k]) for k in study.variants]
     plan = [(f"preset {name}", {"preset": name}) for name in PRESETS] + variants
     rows = []
     RESULTS.mkdir(exist_ok=True)
-    name = "pareto" if args.scene == "taylor-green" else f"pareto_{args.scene}"
-    for nx in resolutions:
+    name = "pareto" if args.scene == "taylor-green" else f"pareto_{args.scene.replace('-', '_')}"
+    for nx in args.nx or study.resolutions:
         for label, variant in plan:
-            params = {**fixed, size: nx, "snapshots": 0, **variant}
-            result = jaxsph.run(args.scene, throw=False, **params)
+            params = {**study.fixed, study.size: nx, "snapshots": 0, **variant}
+            result = jaxsph.run(study.scene, throw=False, **params)
             s = result.summary
             row = {
                 "nx": nx,
@@ -103,10 +156,12 @@ def main() -> None:
                 "compile_time_s": round(s["compile_time_s"], 2),
                 **s.get("metrics", {}),
             }
-            if args.scene == "cylinder" and row.get("wake_length_over_d") is not None:
-                row[error] = abs(row["wake_length_over_d"] - WAKE_LENGTH_RE40) / WAKE_LENGTH_RE40
-            elif args.scene == "cylinder":
-                row["status"] = row["status"] if row["status"] != "ok" else "ok, no steady wake"
+            if study.reference is not None:
+                metric, reference = study.reference
+                if row.get(metric) is not None:
+                    row[error] = abs(row[metric] - reference) / reference
+                elif row["status"] == "ok":
+                    row["status"] = f"ok, no {metric}"
             rows.append(row)
             print(row, flush=True)
             with (RESULTS / f"{name}.csv").open("w", newline="") as f:
@@ -117,9 +172,9 @@ def main() -> None:
     front = pareto_front(rows, error)
     print(f"Pareto front ({error}):")
     for r in front:
-        line = f"  {size} {r['nx']:4d} {r['variant']:22s} {r['run_time_s']:8.2f} s"
+        line = f"  {study.size} {r['nx']:4d} {r['variant']:22s} {r['run_time_s']:8.2f} s"
         print(f"{line} {100 * r[error]:.3f} %")
-    plot(rows, front, RESULTS / f"{name}.png", error=error, size=size, title=title)
+    plot(rows, front, RESULTS / f"{name}.png", error=error, size=study.size, title=study.title)
 
 
 def plot(rows, front, path, *, error, size, title) -> None:
