@@ -15,12 +15,14 @@ the presets' points. Three studies (``--scene``):
 For each resolution, one factor at a time around the default numerics (float64, cg_tol 1e-8,
 cfl 0.25, shifting C = 0.2 with the scene's transfer order (1 for TGV, 2 for the cylinder),
 Wendland C2, h/dx 1.3), plus the three presets and the other shifting order. Each run's wall
-time is ``run_time_s`` of summary.json (compile excluded; one run each, so expect ~10 % noise on
-this 2-core machine). Writes experiments/results/<name>.csv and <name>.png.
+time is ``run_time_s`` of summary.json (compile excluded; one run each: on this 2-core virtual
+machine the host's steal time changed the same run's time by up to 2.4x within ten minutes, so
+rank the cheap levers by interleaved timings, docs/speed.md). The errors are deterministic.
+Writes experiments/results/<name>.csv and <name>.png.
 
     python experiments/pareto.py                 # nx 25, 50, 100 (~10 min)
     python experiments/pareto.py --nx 25 50
-    python experiments/pareto.py --scene cylinder --nx 5 6   # D/dx (~15 min)
+    python experiments/pareto.py --scene cylinder --nx 5 6   # D/dx (5-8 min)
     python experiments/pareto.py --scene cylinder-strouhal --nx 5 6 8   # D/dx (~1 h)
 """
 
