@@ -8,7 +8,7 @@ the presets' points. Three studies (``--scene``):
   error includes the confinement's bias, which no numerical setting removes.
 * ``cylinder-strouhal``: |St - St_W| / St_W at Re 100 against Williamson's (1988) fit
   (0.1643, ``strouhal_williamson.csv``), in the 10 D + 12 D x 20 D channel of the validation
-  runs (blockage 0.05, which raises St by about 1 % at D/dx 20, docs/cylinder.md), shedding
+  runs (blockage 0.05, which holds St about 3 % up, docs/cylinder.md), shedding
   triggered by the rotation pulse (kick 1) and St over t = 25-45 (docs/cylinder.md,
   "Triggering the shedding": within 0.5 % of a 30 D/U window).
 
