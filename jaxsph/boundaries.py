@@ -113,11 +113,6 @@ def _point(p: tuple[float, float], x: Array) -> Array:
     return jnp.asarray(p, dtype=x.dtype).reshape((1,) * (x.ndim - 1) + (2,))
 
 
-def solid_sdf(solids: tuple[AbstractSolid, ...], x: Float[Array, "n 2"]) -> Float[Array, " n"]:
-    """Signed distance to the union of ``solids`` (max of the members' SDFs)."""
-    return jnp.max(jnp.stack([s.sdf(x) for s in solids]), axis=0)
-
-
 def solid_owner(solids: tuple[AbstractSolid, ...], sdfs: list[Array]) -> Array:
     """Index of the solid each point lies deepest in (the solid a wall particle belongs to)."""
     if len(solids) == 1:

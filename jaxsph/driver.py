@@ -44,7 +44,7 @@ import numpy as np
 
 from jaxsph import io
 from jaxsph.checkpoint import Checkpoint, CheckpointWarning, find_checkpoint, write_checkpoint
-from jaxsph.integrate import StepDiagnostics, rollout
+from jaxsph.integrate import StepDiagnostics, escaped, rollout
 from jaxsph.neighbors import cell_coordinates, find_neighbors, sort_by_cell
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import SCENES, Scene
@@ -393,12 +393,12 @@ def _offending_particle(config: Config, state: State, status: int, rest_density:
     x = np.asarray(state.position)
     u = np.asarray(state.velocity)
     bad = np.zeros_like(fluid)
-    where = {}  # particle -> where it is, for an escaped particle
+    tests = ()  # integrate.escaped's, for an escaped particle
     if status & Status.NONFINITE:
         bad = fluid & ~(np.isfinite(x).all(1) & np.isfinite(u).all(1))
     elif status & Status.OUT_OF_DOMAIN:
-        where = _escaped(config, x, fluid)
-        bad = np.isin(np.arange(len(x)), list(where))
+        tests = tuple(map(np.asarray, escaped(config, jnp.asarray(x), jnp.asarray(fluid))))
+        bad = tests[0].any(1) | tests[1].any(1)
     elif status & Status.DENSITY_ERROR:
         error = np.abs(np.asarray(state.density) / rest_density - 1.0)
         bad = fluid & (error > config.max_density_error)
@@ -410,25 +410,18 @@ def _offending_particle(config: Config, state: State, status: int, rest_density:
     return (
         f"offending particle: index {i} (1 of {int(bad.sum())}) at position "
         f"{np.round(x[i], 6).tolist()} with velocity {np.round(u[i], 6).tolist()}"
-        + (f", {where[i]}" if i in where else "")
+        + (f", {_where_escaped(config, *tests, i)}" if tests else "")
     )
 
 
-def _escaped(config: Config, x: np.ndarray, fluid: np.ndarray) -> dict[int, str]:
-    """Fluid particles that ``integrate.health_bits`` counts as escaped, each with where it is:
-    beyond the box on a bounded axis, or deeper than dx / 2 inside a solid (a body or a wall)."""
-    lo, hi = np.asarray(config.lower), np.asarray(config.upper)
-    bounded = ~np.asarray(config.periodic)
-    beyond = fluid[:, None] & bounded & ((x < lo) | (x > hi))
-    where = {
-        int(i): f"beyond the box's {'xy'[a]} range [{lo[a]:.6g}, {hi[a]:.6g}]"
-        for i, a in zip(*np.nonzero(beyond), strict=True)
-    }
-    for k, solid in enumerate(config.solids if config.has_walls else ()):
-        depth = np.asarray(solid.sdf(jnp.asarray(x))) / config.dx
-        for i in np.nonzero(fluid & (depth > 0.5))[0]:
-            where.setdefault(int(i), f"{depth[i]:.3g} dx inside solid {k} ({solid})")
-    return where
+def _where_escaped(config: Config, beyond, inside, depth, i: int) -> str:
+    """Where escaped particle i is (``integrate.escaped``'s tests): beyond which side of the
+    box, or how deep inside which solid."""
+    if beyond[i].any():
+        a = int(np.argmax(beyond[i]))
+        return f"beyond the box's {'xy'[a]} range [{config.lower[a]:.6g}, {config.upper[a]:.6g}]"
+    k = int(np.argmax(inside[i]))
+    return f"{depth[i, k]:.3g} dx inside solid {k} ({config.solids[k]})"
 
 
 def _fullest_cell(config: Config, state: State) -> str:

@@ -508,22 +508,30 @@ def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
     )
 
 
+ESCAPE_DEPTH = 0.5  # dx: how deep inside a solid a fluid particle may sit before it escaped
+
+
+def escaped(config: Config, x: Array, fluid: Array):
+    """Where fluid particles have left the fluid region: (beyond [n, 2], the bounded axes on
+    which x lies outside the box; inside [n, S], deeper than ``ESCAPE_DEPTH`` dx in solid s;
+    depth [n, S] in dx, the solids' signed distances, positive inside; S = 0 without walls).
+    jax.numpy throughout: the step's health check and the driver's diagnosis share it."""
+    bounded = jnp.asarray([[not p for p in config.periodic]])
+    lower, upper = (jnp.asarray([bound], x.dtype) for bound in (config.lower, config.upper))
+    beyond = fluid[:, None] & bounded & ((x < lower) | (x > upper))
+    sdfs = [s.sdf(x) for s in (config.solids if config.has_walls else ())]
+    sdf = jnp.stack(sdfs, axis=1) if sdfs else jnp.zeros((x.shape[0], 0), x.dtype)
+    return beyond, fluid[:, None] & (sdf > ESCAPE_DEPTH * config.dx), sdf / config.dx
+
+
 @jax.named_scope("diagnostics")
 def health_bits(config: Config, state: State, x_new, u_new, residual, density_error) -> Array:
-    """Status bits for non-finite values, escaped particles, an unconverged PPE and (when
-    ``config.max_density_error`` > 0) a density error above it."""
+    """Status bits for non-finite values, escaped particles (``escaped``), an unconverged PPE
+    and (when ``config.max_density_error`` > 0) a density error above it."""
     fluid = state.is_fluid
     finite = jnp.all(jnp.where(fluid[:, None], jnp.isfinite(x_new) & jnp.isfinite(u_new), True))
-    outside = jnp.zeros((), dtype=bool)
-    for axis in range(2):
-        if not config.periodic[axis]:
-            c = x_new[:, axis]
-            outside = outside | jnp.any(
-                fluid & ((c < config.lower[axis]) | (c > config.upper[axis]))
-            )
-    if config.has_walls:
-        inside_solid = boundaries.solid_sdf(config.solids, x_new) > 0.5 * config.dx
-        outside = outside | jnp.any(fluid & inside_solid)
+    beyond, inside, _ = escaped(config, x_new, fluid)
+    outside = jnp.any(beyond) | jnp.any(inside)
     cg_failed = ~(residual <= CG_FAIL_FACTOR * config.cg_tol)  # NaN residual counts as failed
     bits = (
         jnp.where(finite, 0, Status.NONFINITE)
