@@ -4,7 +4,8 @@
 
 Errors in the input are one line on stderr naming the parameter and its allowed range, with
 exit code 2 and no traceback; a run that stops unhealthy prints its diagnostic and exits 3
-after writing the output it has.
+after writing the output it has. A reader that closes stdout early (``jaxsph scenes | head``)
+ends the command quietly with the shell's code for a broken pipe, 141.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -21,6 +24,7 @@ from jaxsph.scenes import ParameterError
 
 EXIT_BAD_INPUT = 2
 EXIT_UNHEALTHY = 3
+EXIT_BROKEN_PIPE = 128 + signal.SIGPIPE
 
 
 def overrides_of(args) -> dict[str, str]:
@@ -334,6 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     except ParameterError as err:
         print(f"jaxsph: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:
+        # the rest of stdout goes nowhere, so the interpreter's flush at exit cannot fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
 
 
 if __name__ == "__main__":

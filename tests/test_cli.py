@@ -16,7 +16,7 @@ import pytest
 
 import jaxsph.driver
 from jaxsph import io, scenes
-from jaxsph.cli import EXIT_BAD_INPUT, EXIT_UNHEALTHY, main
+from jaxsph.cli import EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_UNHEALTHY, main
 
 TGV = "taylor-green"
 SMALL = ["--set", "nx=16", "--set", "t_end=0.02"]
@@ -121,6 +121,21 @@ def test_python_m_jaxsph_is_the_cli_with_its_exit_codes():
     )
     assert proc.returncode == EXIT_BAD_INPUT
     assert proc.stderr.strip().splitlines()[-1].startswith("jaxsph: error: parameter 'nx'")
+
+
+def test_a_closed_stdout_ends_the_command_quietly():
+    """``jaxsph scenes | head``: the reader is gone before the listing is written."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxsph", "scenes"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    proc.stdout.close()
+    with proc.stderr:
+        stderr = proc.stderr.read()
+    assert proc.wait(timeout=120) == EXIT_BROKEN_PIPE == 141
+    assert stderr == ""
 
 
 def test_scenes_lists_every_scene_and_parameter(capsys):
