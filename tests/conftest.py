@@ -1,4 +1,18 @@
+import os
+import shutil
+import tempfile
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
+
+
+def pytest_configure(config):
+    """One persistent compilation cache for the session, its subprocesses included: tests and
+    notebooks that build the same scene compile its programs once (the cache is keyed on the
+    program, not on the Python function that traced it)."""
+    cache = tempfile.mkdtemp(prefix="jaxsph-tests-xla-")
+    config.add_cleanup(lambda: shutil.rmtree(cache, ignore_errors=True))
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
+    jax.config.update("jax_compilation_cache_dir", cache)

@@ -141,16 +141,20 @@ def test_unknown_output_is_refused(tgv):
         sensitivity.output_fn(tgv, "cd_mean")
 
 
-def test_calibration_recovers_the_reynolds_number_of_a_target_decay(tgv, caplog):
+def test_calibration_recovers_the_reynolds_number_of_a_target_decay(caplog):
     """Inverse problem: the KE decay of Re 80 is the target; start at Re 120. L-BFGS with its
     line search: measured 5-6 iterations (Adam at a fixed rate oscillated about Re 80 and met
     the tolerance only when it happened to cross it: 34 or more than 50 iterations). Its
-    iteration is compiled once (optax's weakly typed state compiled it three times)."""
-    f = jax.jit(sensitivity.output_fn(tgv, "kinetic_energy_decay"))
+    iteration is compiled once (optax's weakly typed state compiled it three times). The scene
+    is notebook 04's at its tiny size, whose compiled programs the session's cache then holds."""
+    scene = scenes.build(
+        "taylor-green", {"nx": 16, "t_end": 0.2, "cg_tol": 1e-12, "shifting_taper": True}
+    )
+    f = jax.jit(sensitivity.output_fn(scene, "kinetic_energy_decay"))
     target = float(f({"re": jnp.asarray(80.0)}))
     with jax.log_compiles(True):
         result = sensitivity.calibrate(
-            tgv, "kinetic_energy_decay", target, ["re"], start={"re": 120.0}
+            scene, "kinetic_energy_decay", target, ["re"], start={"re": 120.0}
         )
     print("calibration:", result["iterations"], "iterations, Re =", result["theta"]["re"])
     compiled = [r for r in caplog.records if r.getMessage().startswith("Compiling jit(step)")]
