@@ -154,7 +154,8 @@ def shift_particles(
     pressure,
 ):
     """Xu et al. (2009) shifting of the fluid particles at x^{n+1/2}, after the corrector, with
-    the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions. The step's pairs,
+    the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions; no shift carries a
+    particle across a solid's surface (``shifting.stop_at_surfaces``). The step's pairs,
     volumes and correction matrices are those of x^{n+1/2}, so the shift needs no geometry of
     its own. Returns (shifted positions, velocity, pressure).
 
@@ -175,6 +176,9 @@ def shift_particles(
         config.dx,
         taper_radius=config.cutoff if config.shifting_taper else None,
     )
+    for solid in config.solids:
+        normal = -jax.vmap(jax.grad(solid.sdf))(state.position)
+        shift = shifting.stop_at_surfaces(shift, -solid.sdf(state.position), normal)
     shifted_u, shifted_p = shifting.taylor_correct(
         pairs, correction, volume, shift, velocity, pressure
     )

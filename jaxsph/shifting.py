@@ -72,6 +72,24 @@ def shifting_displacement(
     return jnp.where(fluid[:, None], shift, 0.0)
 
 
+def stop_at_surfaces(
+    shift: Float[Array, "n 2"], gap: Float[Array, " n"], normal: Float[Array, "n 2"]
+) -> Float[Array, "n 2"]:
+    """Limit each shift so that it does not carry a particle across a solid surface.
+
+    With g_i the particle's distance to the surface (minus the solid's signed distance: > 0 in
+    the fluid) and n_i the unit normal into the fluid, the component of dr_i into the solid,
+    a_i = max(-dr_i . n_i, 0), is cut to min(a_i, max(g_i, 0)); the rest of dr_i is kept.
+    Xu's shift sees the wall particles only as neighbours, and a solid cut from the lattice
+    has gaps between them: at D/dx 5 the particles packed against a cylinder's front
+    stagnation point were shifted into those gaps at the 0.2 dx cap, step after step, until one
+    lay more than dx / 2 inside the body (docs/reliability.md, "Shifting across the surface").
+    """
+    into = jnp.maximum(-jnp.sum(shift * normal, axis=-1), 0.0)
+    allowed = jnp.minimum(into, jnp.maximum(gap, 0.0))
+    return shift + (into - allowed)[:, None] * normal
+
+
 def taylor_correct(
     pairs: Pairs,
     correction: Float[Array, "n 2 2"],

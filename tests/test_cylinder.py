@@ -1,15 +1,17 @@
 """Cylinder in a circulating channel: buffers, slot recycling, forces (fast CPU checks)."""
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import driver, integrate, scenes
+from jaxsph import driver, integrate, operators, scenes, shifting
 from jaxsph.boundaries import ChannelBuffers
 from jaxsph.integrate import buffer_transitions, buffer_velocity, rollout
-from jaxsph.neighbors import sort_by_cell
+from jaxsph.neighbors import find_neighbors, sort_by_cell
 from jaxsph.state import Kind, Params, State, Status
 
 SMALL = {"resolution": 6, "upstream": 2.0, "downstream": 3.0, "width": 4.0, "re": 5.0}
@@ -315,3 +317,60 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
         {"status": np.asarray([int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1])},
     )
     assert f"index {fluid[1]} (1 of 1)" in message and "beyond the box's x range" in message
+
+
+def test_no_shift_carries_a_particle_across_a_surface(small):
+    """One shift of the small cylinder's lattice flowing at U = 1 with a large coefficient
+    (C = 1, most shifts at the 0.2 dx cap), with the body's wall particles less than 2 dx
+    deep removed and the fluid's first layer moved to 0.1 dx from the surface, so that it has
+    a void within one shift (as the particles packed against a D/dx 5 cylinder's stagnation
+    point had between its wall particles): Xu's displacement alone carries particles across
+    the surface into that void; the step's shift carries none across the surface of any
+    solid and leaves every other shift as it was."""
+    config = dataclasses.replace(small.config, shifting_order=1)
+    disk = next(s for s in config.solids if type(s).__name__ == "Disk")
+    x, fluid = small.state.position, small.state.is_fluid
+    depth = disk.sdf(x)
+    outer = small.state.is_wall & (depth < 2 * config.dx)
+    # the fluid's first layer moved to 0.1 dx from the surface, within one shift of it
+    centre = jnp.asarray(disk.center)[None, :]
+    radial = x - centre
+    radius = jnp.linalg.norm(radial, axis=1, keepdims=True)
+    first = fluid & (depth > -config.dx)
+    x = jnp.where(first[:, None], centre + radial / radius * (disk.radius + 0.1 * config.dx), x)
+    state = eqx.tree_at(
+        lambda s: (s.position, s.kind, s.velocity),
+        small.state,
+        (
+            x,
+            jnp.where(outer, Kind.INACTIVE, small.state.kind).astype(small.state.kind.dtype),
+            jnp.where(fluid[:, None], jnp.asarray([1.0, 0.0]), 0.0),
+        ),
+    )
+    params = eqx.tree_at(lambda p: p.shift_coefficient, small.params, jnp.asarray(1.0))
+
+    @jax.jit
+    def shifts(state, params):
+        nbrs = find_neighbors(config, state.position, state.active)
+        pairs = operators.pair_geometry(config, state.position, nbrs)
+        rho = operators.summation_density(config, pairs, state.mass, state.active)
+        volume, _ = integrate.particle_volume(config, state, rho, params)
+        x, _, _ = integrate.shift_particles(
+            config, state, pairs, params, volume, None, None, state.velocity, state.pressure
+        )
+        raw = shifting.shifting_displacement(
+            pairs, fluid, jnp.asarray(1.0), params.dt, params.shift_coefficient, config.dx
+        )
+        return x - state.position, raw
+
+    limited, raw = shifts(state, params)
+    crossed = {"raw": jnp.zeros(fluid.shape, bool), "limited": jnp.zeros(fluid.shape, bool)}
+    for solid in config.solids:
+        before = solid.sdf(x)
+        for name, shift in (("raw", raw), ("limited", limited)):
+            across = fluid & (solid.sdf(x + shift) > jnp.maximum(before, 0.0) + 1e-12)
+            crossed[name] = crossed[name] | across
+    print("particles shifted across a surface:", {k: int(jnp.sum(v)) for k, v in crossed.items()})
+    assert int(jnp.sum(crossed["raw"])) >= 10 and not bool(jnp.any(crossed["limited"]))
+    kept = fluid & ~crossed["raw"]
+    np.testing.assert_allclose(limited[kept], raw[kept], rtol=0, atol=1e-12 * config.dx)

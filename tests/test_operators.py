@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from jaxsph import operators, shifting
+from jaxsph.boundaries import Disk
 from jaxsph.neighbors import find_neighbors
 from jaxsph.scenes._build import lattice_mass
 from jaxsph.scenes._spec import lattice
@@ -199,3 +200,28 @@ def test_second_order_shift_transfer_restores_the_dropped_curvature_term(jittere
     )
     assert -1.2 < slopes[0] < -0.8
     assert abs(slopes[1]) < 0.15
+
+
+def test_shifts_stop_at_a_solid_surface_and_keep_their_other_part():
+    """``stop_at_surfaces`` on random shifts of points around a disk: none that starts in the
+    fluid ends inside it (the disk is convex, so cutting the normal part to the gap suffices),
+    the tangential part and shifts away from the disk are kept, and points already inside
+    move no deeper."""
+    disk = Disk(center=(0.0, 0.0), radius=1.0)
+    rng = np.random.default_rng(2)
+    angle, radius = rng.uniform(0, 2 * np.pi, 4000), rng.uniform(0.9, 1.3, 4000)
+    x = jnp.asarray(np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=1))
+    shift = jnp.asarray(rng.normal(0.0, 0.1, (4000, 2)))
+    normal = -jax.vmap(jax.grad(disk.sdf))(x)  # into the fluid
+    gap = -disk.sdf(x)
+    limited = shifting.stop_at_surfaces(shift, gap, normal)
+    along, along_limited = (jnp.sum(s * normal, axis=1) for s in (shift, limited))
+    tangent = jnp.stack([-normal[:, 1], normal[:, 0]], axis=1)
+    outside, cut = gap >= 0, along < -jnp.maximum(gap, 0.0)
+    assert int(jnp.sum(cut & outside)) > 200 and int(jnp.sum(cut & ~outside)) > 200
+    assert float(jnp.max(jnp.where(outside, disk.sdf(x + limited), -1.0))) < 1e-12
+    np.testing.assert_allclose(
+        jnp.sum(limited * tangent, axis=1), jnp.sum(shift * tangent, axis=1), atol=1e-14
+    )
+    np.testing.assert_array_equal(limited[~cut], shift[~cut])
+    np.testing.assert_allclose(along_limited[cut], -jnp.maximum(gap[cut], 0.0), atol=1e-14)
