@@ -156,8 +156,8 @@ def shift_particles(
     """Xu et al. (2009) shifting of the fluid particles at x^{n+1/2}, after the corrector, with
     the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions; no shift carries a
     particle across a solid's surface (``shifting.stop_at_surfaces``). The step's pairs,
-    volumes and correction matrices are those of x^{n+1/2}, so the shift needs no geometry of
-    its own. Returns (shifted positions, velocity, pressure).
+    volumes and correction matrices are those of x^{n+1/2}, so the shift needs no pair
+    geometry of its own. Returns (shifted positions, velocity, pressure).
 
     The second-order transfer takes its Hessian from the predictor's Laplacian pair terms of
     u^n (one step old: an O(dt) change of an O(|dr|^2) term)."""

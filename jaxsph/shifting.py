@@ -83,7 +83,7 @@ def stop_at_surfaces(
     Xu's shift sees the wall particles only as neighbours, and a solid cut from the lattice
     has gaps between them: at D/dx 5 the particles packed against a cylinder's front
     stagnation point were shifted into those gaps at the 0.2 dx cap, step after step, until one
-    lay more than dx / 2 inside the body (docs/reliability.md, "Shifting across the surface").
+    lay more than dx / 2 inside the body (docs/reliability.md, "Shifting across a surface").
     """
     into = jnp.maximum(-jnp.sum(shift * normal, axis=-1), 0.0)
     allowed = jnp.minimum(into, jnp.maximum(gap, 0.0))
