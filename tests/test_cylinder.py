@@ -50,10 +50,19 @@ def test_circulating_channel_keeps_its_budget_and_books_no_slot_twice(small, sma
     n0 = int(np.sum(np.asarray(small.state.kind) == Kind.FLUID))
     n_fluid = np.asarray(diags.n_fluid)
     print(f"fluid particles: initial {n0}, min {n_fluid.min()}, max {n_fluid.max()}")
-    # uniform inflow moves whole lattice columns across the buffer edges at once, so the count
-    # steps by up to one column (1/cols of the budget: 0.8 % in the default channel)
+    # n_fluid - n0 is the inflow's arrivals minus the outflow's departures. Uniform inflow
+    # brings whole lattice columns across the inflow edge at once (+1 column in one step); the
+    # departures follow the mean flux but still leave in partial columns where the lattice
+    # reaches the outflow edge intact, so in a step with an arrival the count can lie up to
+    # half a column above it: 1.5 columns bound the deviation (measured: -8 to +24, one column
+    # 24). Particles lost or counted twice would accumulate instead: once the inflow
+    # is up to speed (t > 1) the mean deviation is the same in the middle and the last third
+    # of the run, to within a quarter column (measured 3.6; the thirds' centres are six
+    # columns' passage apart, so losing two particles per column would shift it by 12).
     column = round(SMALL["width"] * SMALL["resolution"])
-    assert np.all(np.abs(n_fluid - n0) <= column)
+    assert np.all(np.abs(n_fluid - n0) <= 1.5 * column)
+    thirds = np.array_split(n_fluid - n0, 3)
+    assert abs(thirds[2].mean() - thirds[1].mean()) <= 0.25 * column
     kind = np.asarray(final.kind)
     # the inflow buffer stays full: every crossing spawned exactly one replacement
     assert np.sum(kind == Kind.INFLOW) == np.sum(np.asarray(small.state.kind) == Kind.INFLOW)
