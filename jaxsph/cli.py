@@ -70,14 +70,15 @@ def cmd_scenes(args) -> int:
 
 @contextlib.contextmanager
 def one_line_warnings():
-    """Checkpoint warnings (a corrupt file skipped on resume) and capacity raises, each one
-    line on stderr, every time."""
+    """Checkpoint warnings (a corrupt file skipped on resume), capacity raises and unresolved
+    measurements, each one line on stderr, every time."""
     from jaxsph.checkpoint import CheckpointWarning
+    from jaxsph.diagnostics import MeasurementWarning
     from jaxsph.driver import CapacityWarning
 
     with warnings.catch_warnings():
-        warnings.simplefilter("always", CheckpointWarning)
-        warnings.simplefilter("always", CapacityWarning)
+        for category in (CheckpointWarning, CapacityWarning, MeasurementWarning):
+            warnings.simplefilter("always", category)
         warnings.showwarning = lambda message, *_: print(
             f"jaxsph: warning: {message}", file=sys.stderr
         )

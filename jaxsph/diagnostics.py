@@ -23,6 +23,11 @@ _N_REFINE = 129  # frequencies in the soft-argmax band (spacing 1/(32 T))
 _SHARPNESS = 4  # power exponent q of the soft-argmax
 _ZERO_PAD = 4  # zero padding of the coarse FFT: its bins are <= 1/(4 T) apart
 _CHUNK = 256  # frequencies per batch in lift_spectrum: memory ~ _CHUNK * n_samples
+MIN_PERIODS = 2.0  # periods in the window below which the Strouhal estimate is flagged
+
+
+class MeasurementWarning(UserWarning):
+    """A run's measurement is not resolved by its settings (e.g. St from too short a window)."""
 
 
 def _window(time: ArrayLike, window: float | None):
@@ -310,13 +315,37 @@ def recirculation_length(
     return jnp.where(crossing, x0 - x_rear, jnp.where(u[first] < 0.0, jnp.nan, 0.0))
 
 
-def regime(cl_amplitude: float, *, threshold: float = 0.02) -> str:
-    """Flow regime from the lift fluctuation amplitude ``(max Cl - min Cl) / 2``.
+def regime(cl_amplitude: float, periods: float, *, threshold: float = 0.02) -> str:
+    """Flow regime from the lift fluctuation amplitude ``(max Cl - min Cl) / 2`` and the number
+    of periods of the lift's dominant frequency in the averaging window (St T for D = U = 1).
+
+    A fluctuation whose dominant frequency lies below the window's resolution 1/T (under one
+    period) is no oscillation the window resolves: measured at Re 40 in the 8 D channel,
+    D/dx 5-6, irregular force bursts of amplitude 0.08-0.13 read as 0.017-0.048 U/D in a
+    window of 10 D/U, well below the lowest shedding frequency (about 0.12 U/D at onset;
+    Williamson 1988).
 
     Returns:
-        ``"steady"`` if ``cl_amplitude < threshold``, else ``"shedding"``.
+        ``"shedding"`` if ``cl_amplitude >= threshold`` and ``periods >= 1``, else
+        ``"steady"`` (also for ``periods`` NaN: no frequency measured).
     """
-    return "steady" if float(cl_amplitude) < threshold else "shedding"
+    return "shedding" if float(cl_amplitude) >= threshold and float(periods) >= 1 else "steady"
+
+
+def window_note(cl_amplitude: float, periods: float, window: float, *, threshold: float):
+    """A warning's text when the lift fluctuates (``cl_amplitude >= threshold``) but the
+    averaging window holds fewer than ``MIN_PERIODS`` periods of its dominant frequency, else
+    None. ``strouhal_number`` on sinusoids (``tests/test_diagnostics.py``): within 0.5 % from
+    2 periods, 0.1 % from 3; -2 to -24 % at 1.5 and -29 to -82 % at 1, by phase."""
+    if float(cl_amplitude) < threshold or float(periods) >= MIN_PERIODS:
+        return None
+    verdict = "the run counts as steady" if float(periods) < 1 else "St is biased low"
+    return (
+        f"the lift fluctuates (amplitude {float(cl_amplitude):.3g}) with {float(periods):.2g} "
+        f"periods of its dominant frequency in the averaging window of {window:g} D/U: "
+        f"{verdict}; St needs {MIN_PERIODS:g} or more periods (a longer average_window, and "
+        "t_end)"
+    )
 
 
 def sph_interpolate(x, values, volume, probes, *, h, kernel, block: int = 256):

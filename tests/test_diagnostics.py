@@ -10,6 +10,7 @@ import pytest
 
 import jaxsph  # noqa: F401  (enables float64)
 from jaxsph.diagnostics import (
+    MIN_PERIODS,
     LineProbe,
     lift_envelope,
     lift_spectrum,
@@ -20,6 +21,7 @@ from jaxsph.diagnostics import (
     running_mean,
     signal_stats,
     strouhal_number,
+    window_note,
 )
 
 DT = 0.03
@@ -208,12 +210,42 @@ def test_recirculation_length_gradient_matches_central_differences():
         assert grad @ v == pytest.approx(fd, rel=1e-6)
 
 
-def test_regime_threshold():
-    assert regime(0.0) == "steady"
-    assert regime(0.0199) == "steady"
-    assert regime(0.02) == "shedding"
-    assert regime(jnp.asarray(0.4)) == "shedding"
-    assert regime(0.05, threshold=0.1) == "steady"
+def test_regime_needs_a_lift_amplitude_and_a_period_in_the_window():
+    assert regime(0.0, 3.0) == "steady"
+    assert regime(0.0199, 3.0) == "steady"
+    assert regime(0.02, 3.0) == "shedding"
+    assert regime(jnp.asarray(0.4), jnp.asarray(1.0)) == "shedding"
+    assert regime(0.05, 3.0, threshold=0.1) == "steady"
+    # a large but slow fluctuation, below the window's frequency resolution, is no shedding
+    assert regime(0.4, 0.99) == "steady"
+    assert regime(0.4, float("nan")) == "steady"
+
+
+@pytest.mark.parametrize("periods, bound", [(1.5, 0.25), (2.0, 5e-3), (3.0, 1e-3)])
+def test_strouhal_error_from_a_few_periods_in_the_window(periods, bound):
+    """The bias that ``window_note``'s MIN_PERIODS guards against, over eight phases."""
+    f = 0.16
+    t = np.linspace(0.0, 100.0, 5001)
+    errors = [
+        float(strouhal_number(t, np.sin(2 * np.pi * f * t + phase), window=periods / f)) / f - 1
+        for phase in np.linspace(0.0, np.pi, 8, endpoint=False)
+    ]
+    print(f"{periods} periods: St error {min(errors):+.4f} to {max(errors):+.4f}")
+    assert max(abs(e) for e in errors) < bound
+    if periods < MIN_PERIODS:
+        assert min(errors) < -0.1 * bound
+
+
+def test_a_lift_period_longer_than_the_window_is_flagged_and_counts_as_steady():
+    t = np.linspace(0.0, 100.0, 5001)
+    f, window = 0.12, 8.0  # under one period in the window
+    periods = float(strouhal_number(t, 0.3 * np.sin(2 * np.pi * f * t), window=window)) * window
+    assert periods < 1
+    assert regime(0.3, periods, threshold=0.08) == "steady"
+    assert "counts as steady" in window_note(0.3, periods, window, threshold=0.08)
+    assert "biased low" in window_note(0.3, 1.5, window, threshold=0.08)
+    assert window_note(0.3, MIN_PERIODS, window, threshold=0.08) is None
+    assert window_note(0.05, 0.5, window, threshold=0.08) is None  # no fluctuation to resolve
 
 
 def test_line_probe_bins_the_volume_weighted_velocity_of_the_strip():

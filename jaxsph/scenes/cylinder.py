@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import functools
 import math
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -269,12 +270,20 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
     window = min(values["average_window"], float(time[-1] - time[0]))
     cd = diagnostics.signal_stats(time, cd_p + cd_v, window=window)
     cl_stats = diagnostics.signal_stats(time, cl, window=window)
-    regime = diagnostics.regime(cl_stats["amplitude"], threshold=REGIME_THRESHOLD)
+    # the dominant frequency only where the lift fluctuates enough to shed (a flat lift has
+    # none); with D = U = 1, St T is the number of its periods in the window
     strouhal = (
         float(diagnostics.strouhal_number(time, cl, window=window))
-        if regime == "shedding"
-        else None
+        if cl_stats["amplitude"] >= REGIME_THRESHOLD
+        else math.nan
     )
+    periods = strouhal * window
+    regime = diagnostics.regime(cl_stats["amplitude"], periods, threshold=REGIME_THRESHOLD)
+    note = diagnostics.window_note(
+        cl_stats["amplitude"], periods, window, threshold=REGIME_THRESHOLD
+    )
+    if note is not None:
+        warnings.warn(note, diagnostics.MeasurementWarning, stacklevel=2)
     length = float(wake_length(time, history, config, window))
     return {
         "cd_mean": cd["mean"],
@@ -283,7 +292,8 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
         "cl_mean": cl_stats["mean"],
         "cl_rms": cl_stats["rms"],
         "cl_amplitude": cl_stats["amplitude"],
-        "strouhal": strouhal,
+        "strouhal": strouhal if regime == "shedding" else None,
+        "strouhal_periods": None if math.isnan(periods) else periods,
         "wake_length_over_d": None if regime == "shedding" or math.isnan(length) else length,
         "regime": regime,
         "blockage": 2 * geometry["radius"] / geometry["width"],
