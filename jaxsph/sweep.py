@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import time
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -219,7 +220,13 @@ def _row(member: Scene, varied: list[str], final, history: dict) -> dict:
     row["steps"] = int(final.step)
     row["t_end"] = float(final.time)
     if status == 0:
-        metrics = member.metrics(member.state, final, history)
+        # a member's warnings (e.g. an unresolved St) name the member
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            metrics = member.metrics(member.state, final, history)
+        label = ", ".join(f"{name}={row[name]}" for name in varied)
+        for w in caught:
+            warnings.warn(f"sweep member {label}: {w.message}", w.category, stacklevel=2)
         row.update({k: plain_value(v) for k, v in metrics.items()})
     row["fluid_particles"] = int(np.sum(np.asarray(member.state.kind) == Kind.FLUID))
     return row

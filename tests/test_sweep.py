@@ -4,11 +4,13 @@ configuration, a failing member reports its status without stopping the others, 
 group, and the CLI writes sweep.csv, a plot and each member's history."""
 
 import csv
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 import textwrap
+import warnings
 
 import equinox as eqx
 import numpy as np
@@ -17,6 +19,7 @@ import pytest
 import jaxsph
 from jaxsph import driver, io, sweep
 from jaxsph.cli import EXIT_BAD_INPUT, main
+from jaxsph.diagnostics import MeasurementWarning
 from jaxsph.state import Status
 
 SMALL = {"nx": 16, "t_end": 0.2}
@@ -34,6 +37,19 @@ def test_members_equal_individual_runs_in_one_program():
             np.testing.assert_allclose(row[key], single["metrics"][key], rtol=1e-9)
         errors.append(row["kinetic_energy_rel_error"])
     assert len(set(errors)) == 3  # the members really differ
+
+
+def test_a_members_measurement_warning_names_the_member():
+    scene = jaxsph.scenes.build("taylor-green", {**SMALL, "re": 50.0})
+
+    def metrics(initial, final, history):
+        warnings.warn("St is biased low", MeasurementWarning, stacklevel=2)
+        return {"answer": 1.0}
+
+    member = dataclasses.replace(scene, metrics=metrics)
+    with pytest.warns(MeasurementWarning, match=r"^sweep member re=50.0: St is biased low$"):
+        row = sweep._row(member, ["re"], scene.state, {})
+    assert row["answer"] == 1.0
 
 
 def test_static_parameter_makes_one_group_per_value():
