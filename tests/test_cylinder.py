@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxsph import driver, integrate, operators, scenes, shifting
-from jaxsph.boundaries import ChannelBuffers
+from jaxsph.boundaries import ChannelBuffers, Disk
 from jaxsph.integrate import buffer_transitions, buffer_velocity, rollout
 from jaxsph.neighbors import find_neighbors, sort_by_cell
 from jaxsph.state import Kind, Params, State, Status
@@ -289,7 +289,7 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
     box (not one just inside the surface), and the message names the solid and the depth."""
     config, state = small.config, small.state
     fluid = np.nonzero(np.asarray(state.kind) == Kind.FLUID)[0]
-    disk = next(s for s in config.solids if type(s).__name__ == "Disk")
+    disk = next(s for s in config.solids if isinstance(s, Disk))
     centre = np.asarray(disk.center)
 
     def bits(x):
@@ -337,7 +337,7 @@ def test_no_shift_carries_a_particle_across_a_surface(small):
     the surface into that void; the step's shift carries none across the surface of any
     solid and leaves every other shift as it was."""
     config = dataclasses.replace(small.config, shifting_order=1)
-    disk = next(s for s in config.solids if type(s).__name__ == "Disk")
+    disk = next(s for s in config.solids if isinstance(s, Disk))
     x, fluid = small.state.position, small.state.is_fluid
     depth = disk.sdf(x)
     outer = small.state.is_wall & (depth < 2 * config.dx)
