@@ -571,7 +571,7 @@ def rollout(
         n_steps: scan length (static).
         stop_at: absolute step index at which to stop (default: no limit).
         checkpoint: recompute each step in reverse mode (``jax.checkpoint``): O(1) memory per
-            step instead of every intermediate.
+            step instead of every intermediate (the step's input and its PPE solution).
         throw: raise (``eqx.error_if``, works under jit) if the final status is non-zero.
             Sweeps use ``throw=False`` and read ``status`` per member.
 
@@ -580,7 +580,7 @@ def rollout(
     """
     step = make_step(config)
     if checkpoint:
-        step = jax.checkpoint(step)
+        step = jax.checkpoint(step, policy=pressure.keep_solutions)
     limit = jnp.iinfo(jnp.int32).max if stop_at is None else stop_at
 
     def body(s, _):

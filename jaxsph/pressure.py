@@ -28,8 +28,9 @@ Preconditioner: Jacobi, solved as plain CG on the symmetrically scaled system
 (``jacobi_scaled_solve``), or one aggregation multigrid V-cycle on the cell-list grids
 (``multigrid``; far fewer iterations where the domain is long in units of dx, e.g. the
 cylinder's channel). Reverse mode differentiates through the solve by the adjoint CG solve
-(``lax.custom_linear_solve``), which is exact because the operator is symmetric (the cotangent
-of a zero-mean pressure has zero mean, so the adjoint system is consistent too).
+(``lax.custom_linear_solve``, ``conjugate_gradient``), which is exact because the operator is
+symmetric (the cotangent of a zero-mean pressure has zero mean, so the adjoint system is
+consistent too); the adjoint starts from zero, not from the warm start.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ def solve_pressure(
         precondition = multigrid.v_cycle_preconditioner(
             grid, matvec, diagonal, to_unknown, rows, singular=fixed is None
         )
-        p, _ = jsl.cg(matvec, b, x0=x0, tol=tol, atol=0.0, maxiter=maxiter, M=precondition)
+        p = conjugate_gradient(matvec, b, x0, tol=tol, maxiter=maxiter, precondition=precondition)
         residual = relative_residual(matvec, p, b)
     if fixed is not None:
         return jnp.where(fixed, p_fixed, p), residual
@@ -182,10 +183,43 @@ def jacobi_scaled_solve(pairs: Pairs, diagonal, to_unknown, rows, b, x0, tol, ma
     def scaled_matvec(y):
         return y - jnp.sum(coupling * y[pairs.index], axis=1)
 
-    y, _ = jsl.cg(scaled_matvec, scale * b, x0=root * x0, tol=tol, atol=0.0, maxiter=maxiter)
+    y = conjugate_gradient(scaled_matvec, scale * b, root * x0, tol=tol, maxiter=maxiter)
     # A p = S^-1 (S A S) y on the solved rows
     residual = relative_residual(lambda v: root * scaled_matvec(v), y, b)
     return scale * y, residual
+
+
+def conjugate_gradient(matvec, b, x0, *, tol: float, maxiter: int, precondition=None):
+    """``jax.scipy.sparse.linalg.cg`` from the warm start ``x0`` for A x = b (A symmetric),
+    differentiated implicitly (``lax.custom_linear_solve``), with the adjoint system of
+    reverse mode solved by the same CG from a zero start.
+
+    ``jsl.cg`` alone starts every solve of its derivatives from ``x0``; the warm start guesses
+    the pressure, not the adjoint, whose right-hand side is the cotangent. Forward-mode
+    tangent solves still start from ``x0`` (``custom_linear_solve`` gives them the primal's
+    solve).
+    """
+
+    def solve(start):
+        def run(operator, rhs):
+            x, _ = jsl.cg(
+                operator, rhs, x0=start, tol=tol, atol=0.0, maxiter=maxiter, M=precondition
+            )
+            return x
+
+        return run
+
+    return jax.lax.custom_linear_solve(
+        matvec, b, solve=solve(x0), transpose_solve=solve(jnp.zeros_like(b)), symmetric=True
+    )
+
+
+def keep_solutions(primitive, *_, **__) -> bool:
+    """``jax.checkpoint`` policy that keeps the linear solves' solutions (the outputs of
+    ``custom_linear_solve``), so that the step recomputed in reverse mode skips its forward
+    CG solve. (A ``checkpoint_name`` on the solution would not do: the derivative rule of
+    ``custom_linear_solve`` reads the unnamed solution.)"""
+    return primitive.name == "custom_linear_solve"
 
 
 def relative_residual(matvec, x: Array, b: Array) -> Float[Array, ""]:

@@ -129,3 +129,29 @@ def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
     np.testing.assert_allclose(jnp.where(unknown, p, 0.0), expected, rtol=0, atol=1e-9 * scale)
     if dirichlet:
         assert bool(jnp.all(jnp.where(top, p == 0.5, True)))
+
+
+def test_the_gradient_of_the_solution_does_not_depend_on_the_warm_start(cavity_geometry):
+    """Reverse mode solves the adjoint system from a zero start (``conjugate_gradient``): the
+    forward's warm start guesses the pressure, not the adjoint, so the gradient is the same
+    to the bit whatever the warm start. ``jsl.cg`` alone started the adjoint from it (measured:
+    7e-12 relative off with this start, 9e-8 with one 1e9 off, and more iterations)."""
+    scene, state, pairs, volume, coeff = cavity_geometry
+    unknown = state.is_fluid
+    x = state.position
+    weight = jnp.where(unknown, jnp.cos(3.0 * x[:, 0] + x[:, 1]), 0.0)
+    source = jnp.where(unknown, 1e3 * jnp.sin(7.0 * x[:, 0]) * jnp.cos(5.0 * x[:, 1]), 0.0)
+
+    def gradient(x0):
+        def objective(s):
+            p, _ = pressure.solve_pressure(
+                pairs, coeff, volume, s, unknown=unknown, x0=x0, tol=1e-10, maxiter=2000
+            )
+            return jnp.sum(weight * p)
+
+        return jax.jit(jax.grad(objective))(source)
+
+    noise = np.random.default_rng(3).standard_normal(volume.shape[0])
+    cold = gradient(jnp.zeros_like(volume))
+    warm = gradient(jnp.where(unknown, 1e3 * noise, 0.0))
+    np.testing.assert_array_equal(warm, cold)

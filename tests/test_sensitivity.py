@@ -121,6 +121,34 @@ def test_checkpointed_rollout_equals_plain_rollout(tgv):
     assert int(nested.step) == n
 
 
+def linear_solves(jaxpr) -> int:
+    """The ``custom_linear_solve`` equations of a jaxpr and its sub-jaxprs (not those inside a
+    solve: ``jsl.cg`` wraps its own)."""
+    count = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "custom_linear_solve":
+            count += 1
+            continue
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                sub = getattr(sub, "jaxpr", sub)
+                if hasattr(sub, "eqns"):
+                    count += linear_solves(sub)
+    return count
+
+
+@pytest.mark.parametrize(("checkpoint", "solves"), [("none", 2), ("step", 2), ("nested", 3)])
+def test_reverse_mode_recomputes_no_ppe_solve_of_a_checkpointed_step(tgv, checkpoint, solves):
+    """The gradient of a run solves the PPE of each step forward and adjoint; a checkpointed
+    step keeps its solution (``pressure.keep_solutions``), so its recomputation in reverse
+    mode solves nothing (3 and 4 solves per step before; the nested mode's replay of a
+    segment still solves: it rebuilds the steps' states)."""
+    f = sensitivity.output_fn(tgv, "kinetic_energy", checkpoint=checkpoint)
+    theta = sensitivity.base_values(tgv, ["re"])
+    assert linear_solves(jax.make_jaxpr(f)(theta).jaxpr) == 1
+    assert linear_solves(jax.make_jaxpr(jax.grad(f))(theta).jaxpr) == solves
+
+
 @pytest.mark.parametrize(
     ("options", "wrt", "message"),
     [
