@@ -4,7 +4,10 @@ For a scene and step count, compiles the forward rollout and ``jax.grad`` of an 
 each checkpointing mode of ``jaxsph.sensitivity`` ("none": every intermediate kept, "step":
 one state per step, "nested": two-level, ~2 sqrt(n) states), reads XLA's memory estimate of
 each compiled program (``memory_analysis``: temporaries + arguments + outputs), and runs those
-whose estimate fits under ``--max-gib``. Writes experiments/results/gradient_cost.json.
+whose estimate fits under ``--run-max-gib``, in ``--rounds`` interleaved rounds (the order
+reversed every other round): a run's time on this machine drifts by 10-50 % between minutes,
+so the ratios to the forward run are taken round by round and their median is reported.
+Writes experiments/results/gradient_cost_<scene>_<steps>.json.
 
     python experiments/gradient_cost.py                         # TGV nx 50, 1000 steps
     python experiments/gradient_cost.py --scene cylinder --steps 700 --set resolution=10 \
@@ -17,6 +20,7 @@ import argparse
 import dataclasses
 import json
 import pathlib
+import statistics
 import time
 
 import jax
@@ -36,12 +40,10 @@ def footprint(compiled) -> float:
     return total / GIB
 
 
-def timed(fn, *args, repeat: int = 1) -> float:
-    jax.block_until_ready(fn(*args))  # warm
+def timed(fn, *args) -> float:
     start = time.perf_counter()
-    for _ in range(repeat):
-        jax.block_until_ready(fn(*args))
-    return (time.perf_counter() - start) / repeat
+    jax.block_until_ready(fn(*args))
+    return time.perf_counter() - start
 
 
 def main() -> None:
@@ -51,6 +53,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--run-max-gib", type=float, default=8.0, help="run if estimate fits")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved timing rounds")
     args = parser.parse_args()
     overrides = {"nx": "50"} if args.scene == "taylor-green" else {}
     overrides |= parse_assignments(args.set)
@@ -64,24 +67,33 @@ def main() -> None:
         params = sensitivity.apply(scene, th)
         return rollout(scene.config, scene.state, params, scene.n_steps)[0].velocity
 
-    rows = {}
+    rows, programs = {}, {}
     t0 = time.perf_counter()
-    compiled = jax.jit(forward).lower(theta).compile()
-    rows["forward"] = {"compile_s": time.perf_counter() - t0, "gib": footprint(compiled)}
-    if footprint(compiled) <= args.run_max_gib:
-        rows["forward"]["run_s"] = timed(compiled, theta)
+    programs["forward"] = jax.jit(forward).lower(theta).compile()
+    rows["forward"] = {"compile_s": time.perf_counter() - t0, "gib": footprint(programs["forward"])}
     for mode in sensitivity.CHECKPOINT_MODES:
         grad = jax.grad(sensitivity.output_fn(scene, of, checkpoint=mode))
         t0 = time.perf_counter()
-        compiled = jax.jit(grad).lower(theta).compile()
-        rows[mode] = {"compile_s": time.perf_counter() - t0, "gib": footprint(compiled)}
-        if rows[mode]["gib"] <= args.run_max_gib:
-            rows[mode]["run_s"] = timed(compiled, theta)
+        programs[mode] = jax.jit(grad).lower(theta).compile()
+        rows[mode] = {"compile_s": time.perf_counter() - t0, "gib": footprint(programs[mode])}
         print(mode, rows[mode], flush=True)
-    base = rows["forward"].get("run_s")
+    runnable = [name for name in programs if rows[name]["gib"] <= args.run_max_gib]
+    for name in runnable:
+        jax.block_until_ready(programs[name](theta))  # warm
+        rows[name]["run_s_rounds"] = []
+    for r in range(args.rounds):
+        for name in runnable if r % 2 == 0 else runnable[::-1]:
+            rows[name]["run_s_rounds"].append(timed(programs[name], theta))
     for row in rows.values():
-        if base and "run_s" in row:
-            row["time_over_forward"] = row["run_s"] / base
+        if "run_s_rounds" in row:
+            row["run_s"] = statistics.median(row["run_s_rounds"])
+    if "forward" in runnable:
+        base = rows["forward"]["run_s_rounds"]
+        for row in rows.values():
+            if "run_s_rounds" in row:
+                ratios = [t / f for t, f in zip(row["run_s_rounds"], base, strict=True)]
+                row["time_over_forward_rounds"] = ratios
+                row["time_over_forward"] = statistics.median(ratios)
     out = {
         "scene": args.scene,
         "of": of,
