@@ -19,7 +19,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from jaxsph import scenes
+from jaxsph import scenes, sensitivity
 from jaxsph.scenes import ParameterError
 
 EXIT_BAD_INPUT = 2
@@ -124,7 +124,7 @@ def cmd_grad(args) -> int:
     import pathlib
     import time
 
-    from jaxsph import io, sensitivity
+    from jaxsph import io
     from jaxsph.state import describe_status
 
     scene = scenes.build(args.scene, overrides_of(args))
@@ -295,8 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     grad.add_argument(
         "--checkpoint",
         default="nested",
-        choices=("nested", "step", "none"),
-        help="reverse-mode checkpointing (nested: O(sqrt n) memory)",
+        choices=sensitivity.CHECKPOINT_MODES,
+        help="reverse-mode checkpointing (nested: 2 sqrt(n) states and n PPE solutions; "
+        "nested-lean: O(sqrt n) memory, the PPEs solved again)",
     )
     grad.add_argument("--out", help="output folder (default runs/SCENE-grad)")
     grad.set_defaults(func=cmd_grad)

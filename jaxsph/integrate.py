@@ -34,6 +34,7 @@ scans it; it is pure and un-jitted, so ``grad``/``vmap``/``jit`` compose outside
 
 from __future__ import annotations
 
+import functools
 import math
 
 import equinox as eqx
@@ -597,23 +598,33 @@ def rollout(
 
 
 def rollout_checkpointed(
-    config: Config, state: State, params: Params, n_steps: int, *, segment: int | None = None
+    config: Config,
+    state: State,
+    params: Params,
+    n_steps: int,
+    *,
+    segment: int | None = None,
+    keep_solutions: bool = True,
 ) -> tuple[State, StepDiagnostics, Array]:
-    """``rollout`` with two-level checkpointing for reverse mode (O(sqrt(n)) memory).
+    """``rollout`` with two-level checkpointing for reverse mode.
 
     The run is a scan over ``ceil(n_steps / segment)`` segments; each segment is a
     ``jax.checkpoint``-ed scan of ``segment`` per-step-checkpointed steps. Reverse mode keeps
     one state per segment boundary plus, while one segment is replayed, one state per step of
     it: about ``n_steps / segment + segment`` states (``2 sqrt(n_steps)`` at the default
     ``segment = ceil(sqrt(n_steps))``) instead of every intermediate of every step, for about
-    one extra forward pass of compute. Steps past ``n_steps`` in the last segment are skipped
-    (``taken`` is False there), so the result equals ``rollout(..., n_steps)``.
+    one extra forward pass of compute. With ``keep_solutions`` the segments also keep every
+    step's PPE solution (``pressure.keep_solutions``: one [N] array per step), so that the
+    replay solves no PPE; without it the memory is O(sqrt(n_steps)). Steps past ``n_steps`` in
+    the last segment are skipped (``taken`` is False there), so the result equals
+    ``rollout(..., n_steps)``.
     """
     segment = segment or max(1, math.isqrt(n_steps - 1) + 1)
     n_segments = -(-n_steps // segment)
     stop = state.step + n_steps
+    policy = pressure.keep_solutions if keep_solutions else None
 
-    @jax.checkpoint
+    @functools.partial(jax.checkpoint, policy=policy)
     def run_segment(s, p):
         return rollout(config, s, p, segment, stop_at=stop, checkpoint=True)
 

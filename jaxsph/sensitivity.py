@@ -55,7 +55,7 @@ PARAMETERS = {
     "gradient_blend": "pressure-gradient blend b, 0 = sum, 1 = corrected (needs "
     "gradient_model=blend)",
 }
-CHECKPOINT_MODES = ("nested", "step", "none")
+CHECKPOINT_MODES = ("nested", "nested-lean", "step", "none")
 
 
 def _kinetic_energy(state) -> jax.Array:
@@ -188,8 +188,10 @@ def outputs_fn(
 ) -> Callable[[dict], tuple[dict, jax.Array]]:
     """``f(theta) -> ({output: value}, status)`` for the outputs ``names`` of ``scene``.
 
-    ``checkpoint``: "nested" (two-level, O(sqrt n) memory in reverse mode), "step" (one
-    state per step) or "none" (every intermediate is kept; fastest for short runs).
+    ``checkpoint`` (reverse mode; ``integrate.rollout_checkpointed``): "nested" (two-level:
+    about 2 sqrt(n) states and one PPE solution per step), "nested-lean" (two-level, O(sqrt n)
+    memory: the replay of each segment solves its PPEs again), "step" (one state per step) or
+    "none" (every intermediate is kept; fastest for short runs).
     """
     for of in names:
         check_output(scene, of)
@@ -199,8 +201,14 @@ def outputs_fn(
 
     def f(theta: dict):
         params = apply(scene, theta)
-        if checkpoint == "nested":
-            final, diags, _ = rollout_checkpointed(scene.config, scene.state, params, scene.n_steps)
+        if checkpoint.startswith("nested"):
+            final, diags, _ = rollout_checkpointed(
+                scene.config,
+                scene.state,
+                params,
+                scene.n_steps,
+                keep_solutions=checkpoint == "nested",
+            )
         else:
             final, diags, _ = rollout(
                 scene.config,

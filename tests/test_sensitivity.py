@@ -98,6 +98,16 @@ def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):
         np.testing.assert_allclose(reverse[name], forward[name], rtol=1e-9)
 
 
+def test_lean_nested_checkpoints_give_the_same_gradient(tgv, tgv_grad):
+    """Keeping the PPE solutions in the segments changes what is recomputed, not the result."""
+    _, grad = tgv_grad
+    theta = sensitivity.base_values(tgv, ["re", "alpha"])
+    f = sensitivity.output_fn(tgv, "kinetic_energy_decay", checkpoint="nested-lean")
+    lean = jax.jit(jax.grad(f))(theta)
+    for name, value in grad(theta).items():
+        np.testing.assert_allclose(lean[name], value, rtol=1e-9)
+
+
 def test_vmap_of_grad_equals_a_loop_of_grad(tgv_grad):
     _, grad = tgv_grad
     batch = {"re": jnp.asarray([80.0, 120.0]), "alpha": jnp.asarray([0.05, 0.1])}
@@ -137,12 +147,15 @@ def linear_solves(jaxpr) -> int:
     return count
 
 
-@pytest.mark.parametrize(("checkpoint", "solves"), [("none", 2), ("step", 2), ("nested", 3)])
+@pytest.mark.parametrize(
+    ("checkpoint", "solves"), [("none", 2), ("step", 2), ("nested", 2), ("nested-lean", 3)]
+)
 def test_reverse_mode_recomputes_no_ppe_solve_of_a_checkpointed_step(tgv, checkpoint, solves):
     """The gradient of a run solves the PPE of each step forward and adjoint; a checkpointed
     step keeps its solution (``pressure.keep_solutions``), so its recomputation in reverse
-    mode solves nothing (3 and 4 solves per step before; the nested mode's replay of a
-    segment still solves: it rebuilds the steps' states)."""
+    mode solves nothing (3 and 4 solves per step before), and so do the nested mode's
+    segments, whose replay then solves nothing either; "nested-lean" keeps no solution in
+    its segments, whose replay solves again."""
     f = sensitivity.output_fn(tgv, "kinetic_energy", checkpoint=checkpoint)
     theta = sensitivity.base_values(tgv, ["re"])
     assert linear_solves(jax.make_jaxpr(f)(theta).jaxpr) == 1
