@@ -2,7 +2,8 @@
 
 For a scene and step count, compiles the forward rollout and ``jax.grad`` of an output with
 each checkpointing mode of ``jaxsph.sensitivity`` ("none": every intermediate kept, "step":
-one state per step, "nested": two-level, ~2 sqrt(n) states), reads XLA's memory estimate of
+one state per step, "nested": two-level, ~2 sqrt(n) states and n PPE solutions,
+"nested-lean": two-level, ~2 sqrt(n) states), reads XLA's memory estimate of
 each compiled program (``memory_analysis``: temporaries + arguments + outputs), and runs those
 whose estimate fits under ``--run-max-gib``, in ``--rounds`` interleaved rounds (the order
 reversed every other round): a run's time on this machine drifts by 10-50 % between minutes,

@@ -10,9 +10,9 @@ fixed numbers of the program, not functions of theta (a different Re would other
 the step count, a discrete event), so finite differences of ``f`` compare like with like.
 
 Reverse mode runs through ``integrate.rollout_checkpointed`` by default (two-level
-checkpointing: memory ~ 2 sqrt(n_steps) states, about one extra forward pass of compute). The
-PPE is solved by CG; its gradient is a second CG solve with the transposed (same, symmetric)
-operator, exact to the CG tolerance. A checkpointed step keeps its PPE solution, so the step
+checkpointing: memory ~ 2 sqrt(n_steps) states plus one PPE solution per step, about one
+extra forward pass of compute without a PPE solve). The PPE is solved by CG; its gradient is
+a second CG solve with the transposed (same, symmetric) operator, exact to the CG tolerance. A checkpointed step keeps its PPE solution, so the step
 recomputed in reverse mode does not solve the PPE again. Neighbour lists, shifting caps and
 buffer transitions are piecewise constant in theta: the gradient is the derivative of the
 smooth branch the run is on, and it agrees with finite differences only while a perturbation
