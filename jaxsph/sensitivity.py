@@ -12,12 +12,12 @@ the step count, a discrete event), so finite differences of ``f`` compare like w
 Reverse mode runs through ``integrate.rollout_checkpointed`` by default (two-level
 checkpointing: memory ~ 2 sqrt(n_steps) states plus one PPE solution per step, about one
 extra forward pass of compute without a PPE solve). The PPE is solved by CG; its gradient is
-a second CG solve with the transposed (same, symmetric) operator, exact to the CG tolerance. A checkpointed step keeps its PPE solution, so the step
-recomputed in reverse mode does not solve the PPE again. Neighbour lists, shifting caps and
-buffer transitions are piecewise constant in theta: the gradient is the derivative of the
-smooth branch the run is on, and it agrees with finite differences only while a perturbation
-of theta does not change those discrete events (short horizons; see
-experiments/gradient_horizon.py for long ones).
+a second CG solve with the transposed (same, symmetric) operator, exact to the CG tolerance.
+A checkpointed step keeps its PPE solution, so the step recomputed in reverse mode does not
+solve the PPE again. Neighbour lists, shifting caps and buffer transitions are piecewise
+constant in theta: the gradient is the derivative of the smooth branch the run is on, and it
+agrees with finite differences only while a perturbation of theta does not change those
+discrete events (short horizons; see experiments/gradient_horizon.py for long ones).
 
 Outputs (``OUTPUTS``): every scene has ``kinetic_energy`` (final fluid kinetic energy,
 sum m |u|^2 / 2); taylor-green adds ``kinetic_energy_decay`` (KE(t_end) / KE(0)) and
