@@ -201,22 +201,11 @@ def outputs_fn(
 
     def f(theta: dict):
         params = apply(scene, theta)
+        run = (scene.config, scene.state, params, scene.n_steps)
         if checkpoint.startswith("nested"):
-            final, diags, _ = rollout_checkpointed(
-                scene.config,
-                scene.state,
-                params,
-                scene.n_steps,
-                keep_solutions=checkpoint == "nested",
-            )
+            final, diags, _ = rollout_checkpointed(*run, keep_solutions=checkpoint == "nested")
         else:
-            final, diags, _ = rollout(
-                scene.config,
-                scene.state,
-                params,
-                scene.n_steps,
-                checkpoint=checkpoint == "step",
-            )
+            final, diags, _ = rollout(*run, checkpoint=checkpoint == "step")
         out = _common_outputs(scene, scene.state, final, diags, params)
         if extra is not None:
             out.update(extra(scene, scene.state, final, diags, params))
