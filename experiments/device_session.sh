@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# One short GPU session (the device tool's 10-minute call): the D/dx 20 cylinder runs that issue #3
-# still lacks in the 10 D + 12 D x 20 D channel (blockage 0.05): St with pseudo no-slip (the proper
-# rows were run on the CPU), then `jaxsph bench` (issue #5) on the GPU.
+# One prepared GPU script, sized for a single 10-minute command: the D/dx 20 cylinder runs with
+# pseudo no-slip in the 10 D + 12 D x 20 D channel (blockage 0.05; the proper no-slip rows run on
+# the CPU), then `jaxsph bench` on the GPU.
 #
 # A 2 D/U timing run first measures the seconds per step; each later stage runs only if its
 # projected time fits what is left of BUDGET_S, so a stage is never killed half-way (a killed
@@ -64,9 +64,8 @@ seconds_per_unit_time=$(python3 -c "import json; s = json.load(open('$WORK/timin
 print(s['run_time_s'] / s['t_end'])")
 echo "timing: ${seconds_per_unit_time} s per D/U"
 
-# shedding triggered by the rotation pulse (docs/cylinder.md, "Triggering the shedding"): t_end 45, the
-# last 20 D/U averaged (within 0.5 % of t = 30-60 at D/dx 10), instead of 100 and 40
-# pseudo no-slip at D/dx 10: St +1.9 / +5.9 / -1.0 % (proper at D/dx 20: +1.0 / +3.4 / -0.8 %)
+# shedding triggered by the rotation pulse: t_end 45 with the last 20 D/U averaged gives St within
+# 0.5 % of a 30 D/U window (docs/validation/cylinder.md, "The kick")
 cylinder 100 45 20 pseudo_re100 --set no_slip=pseudo
 cylinder 60 45 20 pseudo_re60 --set no_slip=pseudo
 cylinder 150 45 20 pseudo_re150 --set no_slip=pseudo

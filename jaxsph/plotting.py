@@ -3,26 +3,29 @@
 from __future__ import annotations
 
 import csv
+import importlib.resources
 import pathlib
 
 import numpy as np
 
 
-def _read_csv(path: pathlib.Path) -> list[dict]:
-    with path.open() as f:
+def reference_rows(name: str) -> list[dict]:
+    """Rows of a published reference table shipped in ``jaxsph/data`` (e.g.
+    ``"wake_length.csv"``; sources in ``jaxsph/data/README.md``)."""
+    with importlib.resources.files("jaxsph").joinpath(f"data/{name}").open() as f:
         return list(csv.DictReader(f))
 
 
 CHANNEL = ("upstream", "downstream", "width")  # a cylinder run's channel, in D
 
 
-def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.Path) -> None:
+def cylinder_validation(rows: list[dict], out: pathlib.Path) -> None:
     """Two panels: L/D vs Re (seed Fig. 3) and St vs Re (seed Fig. 4), with reference data.
 
     ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal, and
-    the channel's upstream, downstream and width when known: one line per variant);
-    ``reference`` is the folder with wake_length.csv and strouhal_williamson.csv (skipped when
-    missing).
+    the channel's upstream, downstream and width when known: one line per variant). The
+    references are the package's ``wake_length.csv`` (measured and computed L/D) and the
+    Williamson (1988) fit of ``strouhal_williamson.csv``, over the Re range it tabulates.
     """
     import matplotlib
 
@@ -30,18 +33,16 @@ def cylinder_validation(rows: list[dict], reference: pathlib.Path, out: pathlib.
     import matplotlib.pyplot as plt
 
     fig, (ax_l, ax_s) = plt.subplots(1, 2, figsize=(10, 4))
-    wake_ref = reference / "wake_length.csv"
-    if wake_ref.exists():
-        points = [
-            (float(r["Re"]), float(r["L_over_D"]))
-            for r in _read_csv(wake_ref)
-            if r["Re"] and r["L_over_D"]  # the file also lists entries without a value
-        ]
-        ax_l.plot(*zip(*points, strict=True), "kx", ms=6, ls="none", label="references")
-    st_ref = reference / "strouhal_williamson.csv"
-    if st_ref.exists():
-        re_w = np.linspace(50, 180, 100)
-        ax_s.plot(re_w, -3.3265 / re_w + 0.1816 + 1.6e-4 * re_w, "k-", label="Williamson 1988")
+    points = [
+        (float(r["Re"]), float(r["L_over_D"]))
+        for r in reference_rows("wake_length.csv")
+        if r["Re"] and r["L_over_D"]  # the file also lists entries without a value
+    ]
+    ax_l.plot(*zip(*points, strict=True), "kx", ms=6, ls="none", label="references")
+    fit = [r for r in reference_rows("strouhal_williamson.csv") if r["formula_id"] == "W1988"]
+    a, b, c = (float(fit[0][k]) for k in "ABC")  # St = A / Re + B + C Re
+    re_w = np.linspace(min(float(r["Re"]) for r in fit), max(float(r["Re"]) for r in fit), 100)
+    ax_s.plot(re_w, a / re_w + b + c * re_w, "k-", label="Williamson 1988")
 
     def variant(r):
         channel = tuple(r.get(k) for k in CHANNEL)
@@ -131,9 +132,9 @@ def sweep_plot(rows: list[dict], varied: list[str], out: pathlib.Path) -> None:
 def onset_plot(
     members: list[dict], fits: list[dict], window: tuple[float, float], out: pathlib.Path
 ) -> None:
-    """Two panels for ``experiments/onset.py``: the lift envelope A(t) of each kicked member
-    (log scale, the analysis ``window`` shaded) and the growth rate sigma against Re for each
-    Stuart-Landau l, with the fitted lines and their Re_c."""
+    """Two panels for ``experiments/validation/onset.py``: the lift envelope A(t) of each
+    kicked member (log scale, the analysis ``window`` shaded) and the growth rate sigma against
+    Re for each Stuart-Landau l, with the fitted lines and their Re_c."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,5 +1,5 @@
-/* Serial C reference for the bench's single kernels (issue #5), run beside JAX by
- * experiments/c_ratios.py so that both are timed on the machine in the same state.
+/* Serial C reference for the bench's single kernels, run beside JAX by
+ * experiments/benchmarks/c_ratios.py so that both are timed on the machine in the same state.
  *
  * Reads one binary input file (see c_ratios.py: header of doubles, then positions, volumes
  * and the field f), prints a JSON object of median milliseconds and the neighbour-pair count,

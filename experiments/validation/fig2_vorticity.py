@@ -1,13 +1,14 @@
-"""The seed's Fig. 2: vorticity behind the cylinder at Re 20, 40, 60 and 80 (issue #3).
+"""The seed's Fig. 2: vorticity behind the cylinder at Re 20, 40, 60 and 80.
 
 The four runs share one static configuration, so they compile once; they run one after the
-other (on a CPU a vmapped sweep is slower than a loop, see docs/gradients.md, "Sweeps").
+other (on a CPU a vmapped sweep is slower than a loop: docs/performance.md, "Sweeps: vmap
+against a loop").
 Vorticity is the curl of the corrected difference gradient of the velocity
 (``integrate.vorticity``).
 Writes experiments/results/fig2{,_quick}.png and .json (regime, Cd, wake length, St per Re).
 
-    python experiments/fig2_vorticity.py --quick   # D/dx 6, 3 D up, 8 D down, 6 D wide, t 40
-    python experiments/fig2_vorticity.py           # D/dx 10, 5 D up, 12 D down, 10 D wide, t 80
+    python experiments/validation/fig2_vorticity.py --quick  # D/dx 6, 3 D + 8 D x 6 D, t 40
+    python experiments/validation/fig2_vorticity.py          # D/dx 10, 5 D + 12 D x 10 D, t 80
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import jaxsph
 from jaxsph.integrate import vorticity
 from jaxsph.state import Kind
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 RES = [20.0, 40.0, 60.0, 80.0]
 KEYS = ("regime", "cd_mean", "cl_amplitude", "wake_length_over_d", "strouhal", "blockage")
 

@@ -1,20 +1,26 @@
-"""Cylinder runs over Re for the seed's Figs. 3 and 4 (issue #3), with reference data.
+"""Cylinder runs over Re for the seed's Figs. 3 and 4, with reference data.
 
 For each Re and variant (no-slip model, resolution) this runs ``jaxsph run cylinder`` through
 the Python API, appends a row to ``experiments/results/cylinder_sweep.csv`` (every metric of
-summary.json plus the wall time) and plots L/D vs Re against ``wake_length.csv`` and St vs Re
-against Williamson (1988) from the reference CSVs shipped in ``../shared/reference`` (when
-present). Members run one after another; the vmapped sweep is issue #4.
+summary.json plus the wall time) and plots L/D vs Re against the published wake lengths and
+St vs Re against Williamson (1988), both read from the package data (``jaxsph/data/``,
+``plotting.cylinder_validation``). Members run one after another (``jaxsph sweep`` runs them
+as one vmapped program).
 
-    python experiments/cylinder_sweep.py --quick                 # Re 20, 40, 100 at D/dx 6
-    python experiments/cylinder_sweep.py --re 20 40 100 --resolution 10  # 10 up, 12 down, 20 wide
-    python experiments/cylinder_sweep.py --re 100 --upstream 5 --width 10  # older tables' channel
-    python experiments/cylinder_sweep.py --re 50 60 80 100 150 --resolution 6 \
+    python experiments/validation/cylinder_sweep.py --quick     # Re 20, 40, 100 at D/dx 6
+    python experiments/validation/cylinder_sweep.py --re 20 40 100 --resolution 10
+                        # 10 D up, 12 D down, 20 D wide (the defaults)
+    python experiments/validation/cylinder_sweep.py --re 100 --upstream 5 --width 10
+                        # 5 D + 12 D x 10 D
+    python experiments/validation/cylinder_sweep.py --re 50 60 80 100 150 --resolution 6 \
         --no-slip proper pseudo --upstream 4 --downstream 8 --width 8 --name cylinder_dx6_shedding
-    python experiments/cylinder_sweep.py --re 100 --resolution 6 --set cfl=0.125 --name dx6_cfl
-    python experiments/cylinder_sweep.py --replot experiments/results/cylinder_{sweep,dx6}.csv \
+    python experiments/validation/cylinder_sweep.py --re 100 --resolution 6 --set cfl=0.125 \
+        --name dx6_cfl
+    python experiments/validation/cylinder_sweep.py \
+        --replot experiments/results/cylinder_{sweep,dx6}.csv \
         --name cylinder_validation                  # one plot of several result files
-    python experiments/cylinder_sweep.py --from-runs runs/re60 runs/re100 --name long_channel
+    python experiments/validation/cylinder_sweep.py --from-runs runs/re60 runs/re100 \
+        --name long_channel
                         # rows from finished `jaxsph run cylinder` folders (e.g. resumed runs)
 
 Each plotted variant is one resolution, no-slip model and channel (upstream + downstream x
@@ -36,8 +42,7 @@ from jaxsph.cli import parse_assignments
 from jaxsph.plotting import CHANNEL
 
 HERE = pathlib.Path(__file__).parent
-RESULTS = HERE / "results"
-REFERENCE = HERE.parent.parent / "shared" / "reference"
+RESULTS = HERE.parent / "results"
 
 
 def make_row(params: dict, metrics: dict, **bookkeeping) -> dict:
@@ -130,7 +135,7 @@ def write_csv(rows: list[dict], path: pathlib.Path) -> None:
 def plot(rows: list[dict], out: pathlib.Path) -> None:
     from jaxsph import plotting
 
-    plotting.cylinder_validation(rows, REFERENCE, out)
+    plotting.cylinder_validation(rows, out)
 
 
 def main() -> None:
@@ -138,9 +143,8 @@ def main() -> None:
     parser.add_argument("--re", type=float, nargs="+", default=[20, 40, 100])
     parser.add_argument("--resolution", type=int, nargs="+", default=[10])
     parser.add_argument("--no-slip", nargs="+", default=["proper"])
-    # the channel where St meets Williamson at D/dx 10 (docs/cylinder.md, "The inflow distance
-    # and the width set St"); the 5 D + 12 D x 10 D channel of the older tables reads St 5-10 %
-    # high
+    # the channel where St meets Williamson at D/dx 10; the narrower 5 D + 12 D x 10 D channel
+    # reads St high (docs/validation/cylinder.md, "Tried and not kept")
     parser.add_argument("--upstream", type=float, default=10.0)
     parser.add_argument("--downstream", type=float, default=12.0)
     parser.add_argument(

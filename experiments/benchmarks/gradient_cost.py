@@ -1,4 +1,4 @@
-"""Time and memory of reverse-mode gradients against the forward run (issues #4 and #5).
+"""Time and memory of reverse-mode gradients against the forward run.
 
 For a scene and step count, compiles the forward rollout and ``jax.grad`` of an output with
 each checkpointing mode of ``jaxsph.sensitivity`` ("none": every intermediate kept, "step":
@@ -6,13 +6,13 @@ one state per step, "nested": two-level, ~2 sqrt(n) states and n PPE solutions,
 "nested-lean": two-level, ~2 sqrt(n) states), reads XLA's memory estimate of
 each compiled program (``memory_analysis``: temporaries + arguments + outputs), and runs those
 whose estimate fits under ``--run-max-gib``, in ``--rounds`` interleaved rounds (the order
-reversed every other round): a run's time on this machine drifts by 10-50 % between minutes,
+reversed every other round): a run's time on a shared machine varies from minute to minute,
 so the ratios to the forward run are taken round by round and their median is reported.
 Writes experiments/results/gradient_cost_<scene>_<steps>.json.
 
-    python experiments/gradient_cost.py                         # TGV nx 50, 1000 steps
-    python experiments/gradient_cost.py --scene cylinder --steps 700 --set resolution=10 \
-        --set re=100 --run-max-gib 0                            # memory estimate only
+    python experiments/benchmarks/gradient_cost.py              # TGV nx 50, 1000 steps
+    python experiments/benchmarks/gradient_cost.py --scene cylinder --steps 700 \
+        --set resolution=10 --set re=100 --run-max-gib 0       # memory estimate only
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from jaxsph import scenes, sensitivity
 from jaxsph.cli import parse_assignments
 from jaxsph.integrate import rollout
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 GIB = 2.0**30
 
 

@@ -1,12 +1,12 @@
-"""One vmapped sweep against the same members run one by one (issue #4).
+"""One vmapped sweep against the same members run one by one.
 
 Runs a Re sweep of the cylinder (or any scene) twice: as one compiled vmapped program
 (``jaxsph.sweep``) and as a loop of ``jaxsph.run`` calls (which compile once and reuse the
 program), checks that both give the same metrics, and records both wall times. Writes
 experiments/results/sweep_vs_loop_<scene>.json and the sweep's St(Re) beside Williamson (1988).
 
-    python experiments/sweep_vs_loop.py                   # cylinder D/dx 6, Re 60..200, t 60
-    python experiments/sweep_vs_loop.py --scene taylor-green --set nx=32 --set t_end=1
+    python experiments/benchmarks/sweep_vs_loop.py      # cylinder D/dx 6, Re 60..200, t 60
+    python experiments/benchmarks/sweep_vs_loop.py --scene taylor-green --set nx=32 --set t_end=1
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import jaxsph
 from jaxsph import sweep
 from jaxsph.cli import parse_assignments
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 CYLINDER = {
     "resolution": "6",
     "upstream": "3",

@@ -1,4 +1,4 @@
-"""Long-run health of a shedding cylinder run, window by window (issues #3 and #6).
+"""Long-run health of a shedding cylinder run, window by window.
 
 Runs the cylinder scene in windows of ``--window`` D/U (one compiled ``rollout`` per window)
 and prints, for each: mean Cd and the standard deviation of Cl (raw per-step forces), the
@@ -7,8 +7,8 @@ outflow buffers (the PPE's pressure level), and the largest CG residual. A run w
 keep changing after the wake has developed is drifting. Writes
 experiments/results/cylinder_drift.json.
 
-    python experiments/cylinder_drift.py                          # Re 100, D/dx 6, t = 80
-    python experiments/cylinder_drift.py --set resolution=10 --set t_end=60
+    python experiments/studies/cylinder_drift.py                          # Re 100, D/dx 6, t = 80
+    python experiments/studies/cylinder_drift.py --set resolution=10 --set t_end=60
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from jaxsph.integrate import rollout
 from jaxsph.scenes import cylinder
 from jaxsph.state import Kind
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 
 
 def window_stats(state, diags) -> dict:

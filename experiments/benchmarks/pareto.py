@@ -1,4 +1,4 @@
-"""The speed-accuracy trade (issue #5): error against wall time after compilation, over
+"""The speed-accuracy trade: error against wall time after compilation, over
 resolution, precision, CG tolerance, time-step factor, shifting and kernel; the Pareto front;
 the presets' points. Three studies (``--scene``):
 
@@ -8,22 +8,23 @@ the presets' points. Three studies (``--scene``):
   error includes the confinement's bias, which no numerical setting removes.
 * ``cylinder-strouhal``: |St - St_W| / St_W at Re 100 against Williamson's (1988) fit
   (0.1643, ``strouhal_williamson.csv``), in the 10 D + 12 D x 20 D channel of the validation
-  runs (blockage 0.05, which holds St about 3 % up, docs/cylinder.md), shedding
-  triggered by the rotation pulse (kick 1) and St over t = 25-45 (docs/cylinder.md,
-  "Triggering the shedding": within 0.5 % of a 30 D/U window).
+  runs (blockage 0.05, which holds St about 3 % up, docs/validation/cylinder.md), shedding
+  triggered by the rotation pulse (kick 1) and St over t = 25-45 (docs/validation/cylinder.md,
+  "The kick": within 0.5 % of a 30 D/U window).
 
 For each resolution, one factor at a time around the default numerics (float64, cg_tol 1e-8,
 cfl 0.25, shifting C = 0.2 with the scene's transfer order (1 for TGV, 2 for the cylinder),
 Wendland C2, h/dx 1.3), plus the three presets and the other shifting order. Each run's wall
-time is ``run_time_s`` of summary.json (compile excluded; one run each: on this 2-core virtual
-machine the host's steal time changed the same run's time by up to 2.4x within ten minutes, so
-rank the cheap levers by interleaved timings, docs/speed.md). The errors are deterministic.
+time is ``run_time_s`` of summary.json (compile excluded; one run each: on a shared 2-core
+virtual machine the host's steal time can change the same run's time by 2x and more, so rank
+the cheap levers by interleaved timings, docs/performance.md, "The cheap levers, per step").
+The errors are deterministic.
 Writes experiments/results/<name>.csv and <name>.png.
 
-    python experiments/pareto.py                 # nx 25, 50, 100 (~10 min)
-    python experiments/pareto.py --nx 25 50
-    python experiments/pareto.py --scene cylinder --nx 5 6   # D/dx (5-8 min)
-    python experiments/pareto.py --scene cylinder-strouhal --nx 5 6 8   # D/dx (~1 h)
+    python experiments/benchmarks/pareto.py                 # nx 25, 50, 100 (~10 min)
+    python experiments/benchmarks/pareto.py --nx 25 50
+    python experiments/benchmarks/pareto.py --scene cylinder --nx 5 6   # D/dx (5-8 min)
+    python experiments/benchmarks/pareto.py --scene cylinder-strouhal --nx 5 6 8   # D/dx (~1 h)
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ import pathlib
 import jaxsph
 from jaxsph.scenes import PRESETS
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 VARIANTS = {
     "default": {},
     "float32": {"precision": "float32"},
@@ -88,7 +89,7 @@ STUDIES = {
         error="velocity_l2_rel_error",
         title="Taylor-Green, Re 100",
     ),
-    # the 4 D + 8 D x 8 D channel (blockage 0.125) of docs/speed.md, "The trade for the cylinder"
+    # the 4 D + 8 D x 8 D channel (blockage 0.125): docs/performance.md, "The speed-accuracy trade"
     "cylinder": Study(
         scene="cylinder",
         size="resolution",
@@ -99,7 +100,7 @@ STUDIES = {
         title="cylinder, Re 40, blockage 0.125",
         reference=("wake_length_over_d", 2.24),  # middle of the 2.13-2.35 band
     ),
-    # the validation channel of docs/cylinder.md, kicked, St over t = 25-45
+    # the validation channel of docs/validation/cylinder.md, kicked, St over t = 25-45
     "cylinder-strouhal": Study(
         scene="cylinder",
         size="resolution",

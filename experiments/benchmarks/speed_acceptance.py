@@ -1,24 +1,24 @@
-"""Issue #5's acceptance list, rerun on today's code and machine: one table.
+"""The performance goals, rerun on the current code and machine: one table.
 
-Each figure goes stale as the code and the machine change (the 1,000-step gradient went from
-4.5x to 6.8x the forward run when only the forward got faster), so this reruns them all, one
-after another with the 2 cores to each:
+Each figure changes with the code and the machine (a faster forward run alone raises the
+gradient's cost relative to it), so this reruns them all, one after another with the 2 cores
+to each:
 
 1. `jaxsph bench --n 40000 --precision float64 float32`: the full step in us per
    particle-step (goal <= 2 in float64), with the host's steal time while it was timed.
 2. The TGV at Re 100, nx 50, to t = 1 (`jaxsph.simulate`, compiled once, ``--repeats`` runs):
    ``u_max_rel_error`` <= 1 % in <= 1.5 s of ``run_time_s`` (the median run).
-3. `python experiments/c_ratios.py`: each kernel sum within 2x and the neighbour list within
-   3x of a serial C reference timed beside them (needs gcc).
-4. `python experiments/gradient_cost.py`: the gradient of a 1,000-step TGV run <= 5x the
-   forward run, for each checkpoint mode that fits in memory; memory.
+3. `python experiments/benchmarks/c_ratios.py`: each kernel sum within 2x and the neighbour
+   list within 3x of a serial C reference timed beside them (needs gcc).
+4. `python experiments/benchmarks/gradient_cost.py`: the gradient of a 1,000-step TGV run <= 5x
+   the forward run, for each checkpoint mode that fits in memory; memory.
 
-The issue's goals are absolute times measured once on "this kind of machine"; the C
-reference's own times here against the issue's C figures (``bench.C_REFERENCE_MS``) say how
-fast this machine runs this hour, and the table gives that factor beside the absolute rows.
+The goals are absolute times for a 2-core machine of this kind; the C reference's own times
+here against the fixed C figures (``bench.C_REFERENCE_MS``) say how fast this machine runs at
+the time of the run, and the table gives that factor beside the absolute rows.
 Writes experiments/results/speed_acceptance.json and prints a Markdown table (about 10 min).
 
-    python experiments/speed_acceptance.py
+    python experiments/benchmarks/speed_acceptance.py
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from jaxsph import bench, scenes
 from jaxsph.driver import simulate
 
 HERE = pathlib.Path(__file__).parent
-RESULTS = HERE / "results"
+RESULTS = HERE.parent / "results"
 
 
 def run(command: list[str]) -> None:
@@ -44,7 +44,7 @@ def run(command: list[str]) -> None:
 
 
 def taylor_green(repeats: int) -> dict:
-    """Median of ``repeats`` runs of the TGV acceptance case after one compiling run."""
+    """Median of ``repeats`` runs of the TGV goal case after one compiling run."""
     summaries = [simulate(scenes.build("taylor-green", {"nx": 50}), throw=False).summary]
     ticks = bench.cpu_ticks()
     for _ in range(repeats):
@@ -60,7 +60,7 @@ def taylor_green(repeats: int) -> dict:
 
 
 def rows(result: dict) -> list[tuple[str, str, str, bool]]:
-    """(acceptance row, measured, goal, met) from the collected figures."""
+    """(goal row, measured, goal, met) from the collected figures."""
     bench_rows = {row["precision"]: row for row in result["bench"]}
     f64, f32 = bench_rows["float64"], bench_rows["float32"]
     tgv, c, grad = result["taylor_green"], result["c_ratios"], result["gradient"]
@@ -129,12 +129,12 @@ def main() -> None:
     result["rows"] = rows(result)
     args.out.parent.mkdir(exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
-    print("\n| acceptance row | measured | goal | met |\n|---|---|---|---|")
+    print("\n| quantity | measured | goal | met |\n|---|---|---|---|")
     for name, measured, goal, met in result["rows"]:
         print(f"| {name} | {measured} | {goal} | {'yes' if met else 'no'} |")
     slowdown = result["machine_slowdown"].items()
     slow = ", ".join(f"{k.removesuffix('_ms')} {v:.2f}x" for k, v in slowdown)
-    print(f"\nThe C reference ran at {slow} the issue's C figures' time on this machine this hour.")
+    print(f"\nThe C reference ran at {slow} the fixed C figures' time on this machine.")
 
 
 if __name__ == "__main__":

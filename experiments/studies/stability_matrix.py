@@ -1,4 +1,4 @@
-"""Stability matrix (issue #6): which settings run to the end and which stop, with what
+"""Stability matrix: which settings run to the end and which stop, with what
 diagnostic, at which step.
 
 One factor at a time around a base configuration, plus the extremes: Re, alpha, shifting,
@@ -8,8 +8,8 @@ vortex (nx 32, t = 1; Re 1 to t = 0.1 because of its viscous time step) and the 
 ``ok`` or its summary carries the diagnosed stop. Writes experiments/results/stability.csv and
 prints a Markdown table.
 
-    python experiments/stability_matrix.py            # all (~30 min on 2 cores)
-    python experiments/stability_matrix.py --only taylor-green
+    python experiments/studies/stability_matrix.py            # all (~30 min on 2 cores)
+    python experiments/studies/stability_matrix.py --only taylor-green
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import numpy as np
 
 import jaxsph
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 TGV = {"nx": 32, "t_end": 1.0, "snapshots": 0}
 CYL = {
     "resolution": 6,

@@ -1,16 +1,17 @@
-"""The bench's single kernels against a serial C reference timed beside them (issue #5).
+"""The bench's single kernels against a serial C reference timed beside them.
 
-The issue's C figures (neighbour list 2.6-3.6 ms, density sum 1.6, Laplacian with geometry
-2.1, matvec 0.35 at N = 40,000) were measured once; this machine's speed drifts by 1.5x
-between hours (host steal, memory contention), so `jaxsph bench`'s "x C" columns drift with
-it. Here `c_reference/kernels.c` (gcc -O3 -march=native, with and without -ffast-math, the
-faster build per kernel; one core) and `bench.kernel_times` (JAX, jitted, the process's
-threads) run on the same mid-run TGV state in alternating rounds, and the ratios are taken
-round by round. The C results are checked against JAX's first: the same neighbour-pair count,
-the density sum and the Laplacian to 1e-10 (relative), the matvec equal to minus the Laplacian.
+The fixed C figures of ``bench.C_REFERENCE_MS`` (neighbour list 2.6-3.6 ms, density sum 1.6,
+Laplacian with geometry 2.1, matvec 0.35 at N = 40,000) were measured once; a shared virtual
+machine's speed varies over time (host steal, memory contention), so `jaxsph bench`'s "x C"
+columns vary with it. Here `c_reference/kernels.c` (gcc -O3 -march=native, with and without
+-ffast-math, the faster build per kernel; one core) and `bench.kernel_times` (JAX, jitted,
+the process's threads) run on the same mid-run TGV state in alternating rounds, and the
+ratios are taken round by round. The C results are checked against JAX's first: the same
+neighbour-pair count, the density sum and the Laplacian to 1e-10 (relative), the matvec equal
+to minus the Laplacian.
 
-    python experiments/c_ratios.py                     # N = 40,000, 5 rounds
-    python experiments/c_ratios.py --n 10000 --rounds 3
+    python experiments/benchmarks/c_ratios.py                     # N = 40,000, 5 rounds
+    python experiments/benchmarks/c_ratios.py --n 10000 --rounds 3
 
 Needs gcc (not a dependency of the package). Writes experiments/results/c_ratios.json.
 """
@@ -95,7 +96,9 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=40000)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=30, help="timed calls per kernel and round")
-    parser.add_argument("--out", type=pathlib.Path, default=HERE / "results" / "c_ratios.json")
+    parser.add_argument(
+        "--out", type=pathlib.Path, default=HERE.parent / "results" / "c_ratios.json"
+    )
     args = parser.parse_args()
 
     built = bench.build("taylor-green", args.n, "float64")

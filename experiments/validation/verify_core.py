@@ -1,9 +1,9 @@
-"""Verification runs of the ISPH core (issue #2): TGV convergence, Poiseuille, cavity.
+"""Verification runs of the ISPH core: TGV convergence, Poiseuille, cavity.
 
 Writes ``experiments/results/verify_core.json`` and prints a Markdown table. Usage:
 
-    python experiments/verify_core.py            # full set (about 15 min on 2 cores)
-    python experiments/verify_core.py --quick    # nx = 25/50 TGV, small Poiseuille/cavity
+    python experiments/validation/verify_core.py          # full set (about 15 min on 2 cores)
+    python experiments/validation/verify_core.py --quick  # nx = 25/50 TGV, small Poiseuille/cavity
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import time
 from jaxsph import scenes
 from jaxsph.driver import simulate
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 
 
 def cases(quick: bool):

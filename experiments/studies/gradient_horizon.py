@@ -1,4 +1,4 @@
-"""Horizon study (issue #4): autodiff vs finite differences of d<Cd>/dRe and dSt/dRe as the
+"""Horizon study: autodiff vs finite differences of d<Cd>/dRe and dSt/dRe as the
 differentiated horizon grows, and windowed (truncated) gradients as the remedy.
 
 1. Spin up the cylinder at Re 100 (D/dx 6, 3 D upstream, 8 D downstream, 6 D wide, blockage
@@ -15,8 +15,8 @@ differentiated horizon grows, and windowed (truncated) gradients as the remedy.
 
 Writes experiments/results/gradient_horizon{,_quick}.json and .png.
 
-    python experiments/gradient_horizon.py --quick   # horizons up to 100 steps, reference 300
-    python experiments/gradient_horizon.py           # horizons up to 300 steps, reference 1000
+    python experiments/studies/gradient_horizon.py --quick  # horizons to 100 steps, reference 300
+    python experiments/studies/gradient_horizon.py          # horizons to 300 steps, reference 1000
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from jaxsph import diagnostics, scenes, sensitivity
 from jaxsph.driver import history_dict
 from jaxsph.integrate import rollout
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 BASE = {
     "re": 100.0,
     "resolution": 6,
@@ -117,7 +117,7 @@ def main() -> None:
         s = step_w(s, scene.params)
 
     # sweep of <Cd> and St over the reference window, from the same spun-up state: one
-    # compiled rollout called per Re (on a CPU a loop beats vmap, see docs/gradients.md, "Sweeps")
+    # compiled rollout called per Re (on a CPU a loop beats vmap: docs/performance.md, "Sweeps")
     run_long = jax.jit(lambda s, p: rollout(scene.config, s, p, longest))
     t0 = time.perf_counter()
     cd, st = [], []

@@ -1,4 +1,4 @@
-"""The seed's Fig. 1: sum model vs corrected difference + shifting behind a cylinder (issue #3).
+"""The seed's Fig. 1: sum model vs corrected difference + shifting behind a cylinder.
 
 Runs the cylinder at a shedding Re with (a) the conventional sum pressure gradient (seed Eq. 2)
 without shifting, (a') the sum gradient with shifting (which of the two matters) and (b) the
@@ -8,8 +8,8 @@ the fraction of probe points behind the cylinder where the Shepard sum falls bel
 Writes the final snapshots' pressure and particles to ``experiments/results/fig1.png`` and
 the numbers to ``fig1.json``.
 
-    python experiments/fig1_gradient_models.py --quick     # D/dx 6, t = 40 (a few minutes)
-    python experiments/fig1_gradient_models.py             # D/dx 10, t = 80
+    python experiments/validation/fig1_gradient_models.py --quick  # D/dx 6, t = 40 (minutes)
+    python experiments/validation/fig1_gradient_models.py          # D/dx 10, t = 80
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jaxsph
 from jaxsph.scenes import cylinder
 from jaxsph.state import Kind
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 VARIANTS = {
     "sum, no shifting (seed Fig. 1a)": {"gradient_model": "sum", "shifting": False},
     "sum + shifting": {"gradient_model": "sum"},

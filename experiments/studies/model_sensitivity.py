@@ -1,4 +1,4 @@
-"""Sensitivity of the results to the numerical-model choices (issue #4, item 8): the pressure
+"""Sensitivity of the results to the numerical-model choices: the pressure
 gradient blend (0 = sum model, 1 = corrected difference), the density-relaxation coefficient
 alpha and the shifting coefficient, at a steady (Re 20) and a shedding (Re 100) cylinder.
 
@@ -9,7 +9,7 @@ parameter):
 1. spin up from rest (t = 30 D/U at Re 20, 60 at Re 100);
 2. local sensitivities: d<Cd>/d(theta) over 10 steps from the spun-up state by reverse mode,
    checked against central differences of the same program (step 1e-4), the horizon over which
-   autodiff is exact (``experiments/gradient_horizon.py``);
+   autodiff is exact (``experiments/studies/gradient_horizon.py``);
 3. long-time sensitivities: differences of <Cd> and of L/D (Re 20) or St (Re 100) over
    ``--long`` D/U from the same spun-up state, one compiled rollout per Re: one-sided into
    the allowed range for the blend (1 - 0.05) and alpha (0 + 0.05), central for C (+- 0.05).
@@ -18,7 +18,7 @@ parameter):
 
 Writes experiments/results/model_sensitivity.json and prints a Markdown table.
 
-    python experiments/model_sensitivity.py            # ~15 min on 2 cores
+    python experiments/studies/model_sensitivity.py            # ~15 min on 2 cores
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from jaxsph.driver import history_dict
 from jaxsph.integrate import rollout
 from jaxsph.state import describe_status
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 BASE = {
     "resolution": 6,
     "upstream": 3.0,
