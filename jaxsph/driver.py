@@ -4,12 +4,16 @@
 ``lax.scan`` (no host callbacks inside). Between chunks Python updates the progress bar, checks
 the status bits, appends to the time history and writes snapshots. The compiled chunk is
 cached per (static configuration, chunk length, array types), so a second run with the same
-static configuration compiles nothing.
+static configuration compiles nothing. ``ChunkedRun`` is that loop: it runs the chunks of one
+scene, or of a vmapped batch of scenes (``jaxsph.sweep``), grows the automatic capacities,
+collects each member's history and shows the progress; ``simulate`` adds the snapshots,
+checkpoints, resume and the summary.
 
 A run that goes unhealthy stops at the end of the chunk in which it failed (the step itself
 freezes the state at the failing step), writes what it has (summary with the diagnostic, the
 history up to the failure, a snapshot of the failing state) and raises ``SimulationError``
-with what happened, when and where (``throw=False`` returns the result instead).
+with what happened, when and where (``health.failure_message``; ``throw=False`` returns the
+result instead).
 
 With ``checkpoint_every=N`` the driver also writes a full checkpoint (``jaxsph.checkpoint``) to
 ``out_dir/checkpoints`` at the end of the first chunk that ends at or past each multiple of N
@@ -24,18 +28,21 @@ end it is the original run, bit for bit, and the summary's metrics cover the who
 
 Capacities left automatic (``max_neighbors`` and ``cell_capacity`` 0) grow instead of stopping
 the run: a chunk that overflows one is rerun from its first state with room for the failing
-state's fullest neighbourhood or cell plus a margin (``raised_capacities``), announced with a
-``CapacityWarning`` and recorded in the summary and the checkpoints. So the automatic sizes
-can be tight: every [N, K] pair array shrinks with K, and the step's cost with it.
+state's fullest neighbourhood or cell plus a margin (``health.raised_capacities``), announced
+with a ``CapacityWarning`` and recorded in the summary and the checkpoints. So the automatic
+sizes can be tight: every [N, K] pair array shrinks with K, and the step's cost with it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import pathlib
+import sys
 import time
 import warnings
+from collections.abc import Iterator
 
 import equinox as eqx
 import jax
@@ -44,11 +51,12 @@ import numpy as np
 
 from jaxsph import io
 from jaxsph.checkpoint import Checkpoint, CheckpointWarning, find_checkpoint, write_checkpoint
-from jaxsph.integrate import StepDiagnostics, escaped, rollout
-from jaxsph.neighbors import cell_coordinates, find_neighbors, sort_by_cell
+from jaxsph.health import raised_capacities, status_message
+from jaxsph.integrate import rollout
+from jaxsph.neighbors import sort_by_cell
 from jaxsph.progress import ProgressBar
 from jaxsph.scenes import SCENES, Scene
-from jaxsph.state import Config, Kind, State, Status, describe_status
+from jaxsph.state import Config, Kind, State
 
 DEFAULT_CHUNKS = 20
 SNAPSHOT_FIELDS = ("position", "velocity", "pressure", "density", "kind")
@@ -91,15 +99,22 @@ def chunk_rollout(config: Config, state: State, params, length: int, stop_at):
     return rollout(config, sort_by_cell(config, state), params, length, stop_at=stop_at)
 
 
-def _compiled_chunk(scene: Scene, length: int, state: State):
-    """AOT-compiled chunk ``(state, params, stop_at) -> (state, diags, taken)``, cached."""
+def _compiled_chunk(
+    config: Config, length: int, state, params, stop, *, batched: bool = False, devices: int = 1
+):
+    """AOT-compiled chunk ``(state, params, stop_at) -> (state, diags, taken)``, vmapped over
+    the members when ``batched`` (arrays sharded over ``devices``); cached per (configuration,
+    chunk length, batched, devices, array types)."""
     global compile_count
-    leaves = jax.tree_util.tree_leaves((state, scene.params))
-    key = (scene.config, length, tuple((x.shape, x.dtype) for x in leaves))
+    leaves = jax.tree_util.tree_leaves((state, params))
+    key = (config, length, batched, devices, tuple((x.shape, x.dtype) for x in leaves))
     if key not in _COMPILED:
-        fn = jax.jit(lambda s, p, stop: chunk_rollout(scene.config, s, p, length, stop))
-        stop = jnp.asarray(0, dtype=jnp.int32)
-        _COMPILED[key] = fn.lower(state, scene.params, stop).compile()
+
+        def chunk(s, p, stop_at):
+            return chunk_rollout(config, s, p, length, stop_at)
+
+        fn = jax.jit(jax.vmap(chunk) if batched else chunk)
+        _COMPILED[key] = fn.lower(state, params, stop).compile()
         compile_count += 1
     return _COMPILED[key]
 
@@ -120,6 +135,150 @@ def checkpoint_due(chunk: int, length: int, every: int) -> bool:
     """Whether chunk ``chunk`` (steps ``chunk * length`` to ``(chunk + 1) * length``) ends at or
     past a multiple of ``every`` steps that the previous chunk end had not reached."""
     return every > 0 and (chunk * length) // every < ((chunk + 1) * length) // every
+
+
+class ChunkedRun:
+    """The chunk loop of ``simulate`` and ``sweep``: compiled chunks of one scene, or of a
+    vmapped batch of scenes that share one ``Config``, with the automatic capacities grown,
+    each member's per-step history collected and a progress bar.
+
+    A chunk in which a member that was running stopped on an automatic capacity is rerun from
+    its first state with the capacity raised for all members (``health.raised_capacities``;
+    the largest any member needs), announced with a ``CapacityWarning``.
+
+    Args:
+        members: the scenes. A batch may hold more rows than members (a sharded sweep pads
+            it); those are run but not recorded.
+        state: a state of the run's array types, to compile the chunk for.
+        params: the parameters.
+        stop: the step at which each member stops (``rollout``'s ``stop_at``).
+        length: steps per chunk.
+        batched: whether ``state``, ``params`` and ``stop`` are stacked over the members (the
+            chunk is vmapped).
+        devices: number of devices the batch is sharded over.
+        progress: show a progress bar labelled ``label`` on stderr.
+        history: each member's history before the first chunk (a resumed run's).
+        raises: the capacity raises before the first chunk (a resumed run's).
+
+    Attributes:
+        members: the scenes, with the capacities raised so far.
+        raises: the capacity raises (``announce_raise``'s records; in a batch with the
+            ``member`` whose state needed it).
+        compile_s: seconds spent compiling.
+        run_s: seconds of the chunk loop, compiling excluded (set when ``chunks`` ends).
+    """
+
+    def __init__(
+        self,
+        members: list[Scene],
+        state,
+        params,
+        stop,
+        length: int,
+        *,
+        batched: bool = False,
+        devices: int = 1,
+        progress: bool = False,
+        label: str = "",
+        history: list[dict[str, np.ndarray]] | None = None,
+        raises=(),
+    ):
+        self.members = list(members)
+        self.params, self.stop, self.length = params, stop, length
+        self.batched, self.devices = batched, devices
+        self.progress, self.label = progress, label
+        self.raises = list(raises)
+        self.compile_s = self.run_s = 0.0
+        self._records = [[] if history is None else [history[i]] for i in range(len(members))]
+        self._compiled = self._compile(state)
+
+    def member(self, tree, i: int):
+        """Member ``i``'s part of ``tree`` (a single run's tree itself)."""
+        return jax.tree_util.tree_map(lambda x: x[i], tree) if self.batched else tree
+
+    def history(self, i: int = 0) -> dict[str, np.ndarray]:
+        """Member ``i``'s per-step history so far."""
+        return _concatenate(self._records[i])
+
+    def running(self, state) -> bool:
+        """Whether a member of ``state`` is healthy and short of its stop step."""
+        status, step = np.asarray(state.status), np.asarray(state.step)
+        return bool(np.any((status == 0) & (step < np.asarray(self.stop))))
+
+    def chunks(self, state, first: int, end: int) -> Iterator[tuple[int, State]]:
+        """Run chunks ``first`` to ``end - 1`` from ``state``, yielding (chunk, state) after
+        each; end after the chunk that leaves no member running. Iterate to the end: that
+        closes the progress bar and sets ``run_s``."""
+        n_steps = max(m.n_steps for m in self.members)
+        done = self._done(state)
+        bar = ProgressBar(n_steps, label=self.label, enabled=self.progress, initial=done)
+        start, compiled_before = time.perf_counter(), self.compile_s
+        for chunk in range(first, end):
+            state = self._run_chunk(state)
+            info = {"t": float(np.max(np.asarray(state.time)))}
+            if not self.batched:
+                info["cg"] = float(self._records[0][-1]["cg_residual"].max(initial=0))
+            bar.update(self._done(state), **info)
+            yield chunk, state
+            if not self.running(state):
+                break
+        bar.close()
+        self.run_s = time.perf_counter() - start - (self.compile_s - compiled_before)
+
+    def _done(self, state) -> int:
+        """Steps done by the member furthest on (of its own ``n_steps``)."""
+        n = len(self.members)
+        step = np.asarray(state.step).reshape(-1)[:n]
+        left = np.asarray(self.stop).reshape(-1)[:n] - step
+        return int(np.max(np.asarray([m.n_steps for m in self.members]) - left))
+
+    def _compile(self, state):
+        t0 = time.perf_counter()
+        compiled = _compiled_chunk(
+            self.members[0].config,
+            self.length,
+            state,
+            self.params,
+            self.stop,
+            batched=self.batched,
+            devices=self.devices,
+        )
+        self.compile_s += time.perf_counter() - t0
+        return compiled
+
+    def _run_chunk(self, begin):
+        """One chunk from ``begin``, rerun while ``_needed`` asks for larger capacities; its
+        history recorded."""
+        state, diags, taken = self._compiled(begin, self.params, self.stop)
+        while needed := self._needed(begin, state):
+            for name, (new, i) in needed.items():
+                config = self.members[0].config
+                record = announce_raise(
+                    config, name, new, self.member(state, i), self.member(begin, i)
+                )
+                self.raises.append({**record, "member": i} if self.batched else record)
+                self.members = [with_capacity(m, name, new) for m in self.members]
+            self._compiled = self._compile(begin)
+            state, diags, taken = self._compiled(begin, self.params, self.stop)
+        diags, taken = jax.tree_util.tree_map(np.asarray, (diags, taken))
+        for i, records in enumerate(self._records):
+            mask = self.member(taken, i)
+            records.append({k: v[mask] for k, v in history_dict(self.member(diags, i)).items()})
+        return state
+
+    def _needed(self, begin, state) -> dict[str, tuple[int, int]]:
+        """{capacity: (new value, member that needs the most)} over the members that were
+        running at the chunk's start and stopped on an automatic capacity; empty when none
+        needs one."""
+        needed: dict[str, tuple[int, int]] = {}
+        was, now = (np.asarray(s.status).reshape(-1) for s in (begin, state))
+        for i, scene in enumerate(self.members):
+            if was[i] or not now[i]:
+                continue
+            for name, new in raised_capacities(scene, self.member(state, i)):
+                if new > needed.get(name, (0, 0))[0]:
+                    needed[name] = (new, i)
+        return needed
 
 
 def simulate(
@@ -178,12 +337,19 @@ def simulate(
     raises = [] if start is None else list(start.capacity_raises)
     for raised in raises:
         scene = with_capacity(scene, raised["parameter"], raised["to"])
-    t0 = time.perf_counter()
-    compiled = _compiled_chunk(scene, length, scene.state)
-    compile_s = time.perf_counter() - t0
+    run = ChunkedRun(
+        [scene],
+        scene.state,
+        scene.params,
+        jnp.asarray(scene.n_steps, dtype=jnp.int32),
+        length,
+        progress=progress,
+        label=scene.name,
+        history=None if start is None else [start.history],
+        raises=raises,
+    )
 
     snapshots: list[tuple[pathlib.Path, float, int]] = []
-    records: list[dict[str, np.ndarray]] = []
     if start is None:
         state, first_chunk = scene.state, 0
         if out is not None and every:
@@ -191,36 +357,15 @@ def simulate(
     else:
         state, first_chunk = start.state, start.chunk
         snapshots = [(out / path, t, n) for path, t, n in start.snapshots]
-        records.append(start.history)
-    bar = ProgressBar(scene.n_steps, label=scene.name, enabled=progress, initial=int(state.step))
-    stop = jnp.asarray(scene.n_steps, dtype=jnp.int32)
-    run_start = time.perf_counter()
-    for chunk in range(first_chunk, n_chunks):
-        first = state
-        state, diags, taken = compiled(first, scene.params, stop)
-        while needed := raised_capacities(scene, state):
-            for name, new in needed:
-                raises.append(announce_raise(scene.config, name, new, state, first))
-                scene = with_capacity(scene, name, new)
-            t0 = time.perf_counter()
-            compiled = _compiled_chunk(scene, length, first)
-            compile_s += time.perf_counter() - t0
-            state, diags, taken = compiled(first, scene.params, stop)
-        taken = np.asarray(taken)
-        records.append({k: v[taken] for k, v in history_dict(diags).items()})
+    chunks = run.chunks(state, first_chunk, n_chunks)
+    for chunk, state in chunks:  # state: the last chunk's (the start's if none is left)
         status = int(state.status)
-        bar.update(
-            int(state.step),
-            t=float(state.time),
-            cg=float(records[-1]["cg_residual"].max(initial=0)),
-        )
         last = chunk == n_chunks - 1
         if out is not None and every and (status or last or (chunk + 1) % every == 0):
             snapshots.append(_snapshot(out, len(snapshots), state))
-            _write_series(out, snapshots, records, scene.config.precision)
-        if status:
-            break
-        if checkpoint_every and (last or checkpoint_due(chunk, length, checkpoint_every)):
+            _write_series(out, snapshots, run.history(), scene.config.precision)
+        due = last or checkpoint_due(chunk, length, checkpoint_every)
+        if checkpoint_every and not status and due:
             checkpoint = Checkpoint(
                 scene=scene.name,
                 params=scene.values,
@@ -230,14 +375,13 @@ def simulate(
                 dt=float(scene.params.dt),
                 snapshot_every=every,
                 state=state,
-                history=_concatenate(records),
+                history=run.history(),
                 snapshots=tuple((p.relative_to(out).as_posix(), t, n) for p, t, n in snapshots),
-                capacity_raises=tuple(raises),
+                capacity_raises=tuple(run.raises),
             )
             write_checkpoint(out / "checkpoints", checkpoint)
-    bar.close()
-    run_s = time.perf_counter() - run_start
-    history = _concatenate(records)
+    scene, history = run.members[0], run.history()
+    compile_s, run_s = run.compile_s, run.run_s
 
     status = int(state.status)
     message = status_message(scene, state, history)
@@ -251,7 +395,7 @@ def simulate(
         "max_neighbors": scene.config.max_neighbors,
         "cell_capacity": scene.config.cell_capacity,
         "preconditioner": scene.config.preconditioner,
-        "capacity_raises": raises,
+        "capacity_raises": run.raises,
         "steps": int(state.step),
         "dt": float(scene.params.dt),
         "dt_limits": scene.dt_limits,
@@ -268,7 +412,7 @@ def simulate(
     }
     if out is not None:
         if not every:
-            _write_series(out, [], records, scene.config.precision)
+            _write_series(out, [], history, scene.config.precision)
         io.write_json_atomic(out / "summary.json", summary)
     result = RunResult(
         scene=scene,
@@ -321,140 +465,24 @@ def announce_raise(config: Config, name: str, new: int, state: State, first: Sta
         f"raised {name} from {old} to {new} at step {step} (t = {t:.6g}) and reran the chunk "
         f"from step {int(first.step)}; --set {name}={new} starts there",
         CapacityWarning,
-        stacklevel=3,
+        stacklevel=_outside_jaxsph(),
     )
     return {"parameter": name, "from": old, "to": new, "step": step, "time": t}
 
 
-def raised_capacities(scene: Scene, state: State) -> list[tuple[str, int]]:
-    """(name, new value) of each automatic capacity that ``state``, stopped on a neighbour or
-    cell overflow, needs raised: ``max_neighbors`` to 1.15x the state's largest neighbour
-    count, ``cell_capacity`` to 1.25x its fullest cell (multiples of 4 and of 1, at most 512).
-    Other failures of the same step are ignored: with incomplete neighbour lists they may be
-    its consequences (a CG solve that fails on them), and the rerun shows the real ones.
-
-    The counts come from ``find_neighbors`` with doubled capacities (doubled again while those
-    overflow too). Empty when the run must stop instead: no overflow, or an overflowing
-    capacity that the user set (nonzero parameter) or that is already 512.
-    """
-    status = int(state.status)
-    config, limit = scene.config, 512
-    bits = {"max_neighbors": Status.NEIGHBOR_OVERFLOW, "cell_capacity": Status.CELL_OVERFLOW}
-    wanted = [name for name, bit in bits.items() if status & bit]
-    user_set = [name for name in wanted if scene.values.get(name)]
-    if not wanted or user_set or any(getattr(config, name) >= limit for name in wanted):
-        return []
-    roomy = config
-    while True:
-        roomy = dataclasses.replace(
-            roomy,
-            max_neighbors=min(limit, 2 * roomy.max_neighbors),
-            cell_capacity=min(limit, 2 * roomy.cell_capacity),
-        )
-        neighbors = find_neighbors(roomy, state.position, state.active)
-        if not int(neighbors.status) or roomy.max_neighbors == roomy.cell_capacity == limit:
-            break
-    active = np.asarray(state.active)
-    largest = int(np.asarray(neighbors.mask).sum(axis=1).max())
-    fullest = int(np.bincount(np.asarray(neighbors.cell)[active]).max())
-    target = {
-        "max_neighbors": 4 * math.ceil(1.15 * largest / 4),
-        "cell_capacity": math.ceil(1.25 * fullest),
-    }
-    least = {"max_neighbors": config.max_neighbors + 4, "cell_capacity": config.cell_capacity + 1}
-    return [(name, min(limit, max(target[name], least[name]))) for name in wanted]
-
-
-def status_message(scene: Scene, state: State, history: dict[str, np.ndarray]) -> str:
-    """ "ok" for a healthy final state, else ``failure_message`` for it."""
-    if int(state.status) == 0:
-        return "ok"
-    return failure_message(scene.config, state, history, rest_density=float(scene.params.density))
-
-
-def failure_message(
-    config: Config, state: State, history: dict[str, np.ndarray], *, rest_density: float = 1.0
-) -> str:
-    """What went wrong, at which step and time, and where (particle index and position)."""
-    bad = np.nonzero(history["status"] != 0)[0]
-    first = int(bad[0]) if bad.size else len(history["status"]) - 1
-    step = first + 1
-    t = float(history["time"][first])
-    status = int(state.status)
-    parts = [f"run stopped at step {step} (t = {t:.6g}): " + "; ".join(describe_status(status))]
-    where = _offending_particle(config, state, status, rest_density)
-    if where:
-        parts.append(where)
-    return ". ".join(parts)
-
-
-def _offending_particle(config: Config, state: State, status: int, rest_density: float) -> str:
-    fluid = np.asarray(state.kind) == Kind.FLUID
-    x = np.asarray(state.position)
-    u = np.asarray(state.velocity)
-    bad = np.zeros_like(fluid)
-    tests = ()  # integrate.escaped's, for an escaped particle
-    if status & Status.NONFINITE:
-        bad = fluid & ~(np.isfinite(x).all(1) & np.isfinite(u).all(1))
-    elif status & Status.OUT_OF_DOMAIN:
-        tests = tuple(map(np.asarray, escaped(config, jnp.asarray(x), jnp.asarray(fluid))))
-        bad = tests[0].any(1) | tests[1].any(1)
-    elif status & Status.DENSITY_ERROR:
-        error = np.abs(np.asarray(state.density) / rest_density - 1.0)
-        bad = fluid & (error > config.max_density_error)
-    elif status & Status.CELL_OVERFLOW:
-        return _fullest_cell(config, state)
-    if not bad.any():
-        return ""
-    i = int(np.argmax(bad))
-    return (
-        f"offending particle: index {i} (1 of {int(bad.sum())}) at position "
-        f"{np.round(x[i], 6).tolist()} with velocity {np.round(u[i], 6).tolist()}"
-        + (f", {_where_escaped(config, *tests, i)}" if tests else "")
-    )
-
-
-def _where_escaped(config: Config, beyond, inside, depth, i: int) -> str:
-    """Where escaped particle i is (``integrate.escaped``'s tests): beyond which side of the
-    box, or how deep inside which solid."""
-    if beyond[i].any():
-        a = int(np.argmax(beyond[i]))
-        return f"beyond the box's {'xy'[a]} range [{config.lower[a]:.6g}, {config.upper[a]:.6g}]"
-    k = int(np.argmax(inside[i]))
-    return f"{depth[i, k]:.3g} dx inside solid {k} ({config.solids[k]})"
-
-
-def _fullest_cell(config: Config, state: State) -> str:
-    """Where the cell list overflowed: the fullest cell, its centre and what it holds."""
-    active = np.asarray(state.active)
-    cells = np.asarray(cell_coordinates(config, jnp.asarray(state.position)))[active]
-    ny = config.cells_per_axis[1]
-    ids = cells[:, 0] * ny + cells[:, 1]
-    counts = np.bincount(ids)
-    fullest = int(np.argmax(counts))
-    side = np.asarray(config.box_length) / np.asarray(config.cells_per_axis)
-    centre = np.asarray(config.lower) + (np.asarray(divmod(fullest, ny)) + 0.5) * side
-    kinds = np.asarray(state.kind)[active][ids == fullest]
-    held = ", ".join(
-        f"{int(np.sum(kinds == k))} {k.name.lower()}" for k in Kind if np.any(kinds == k)
-    )
-    return (
-        f"fullest cell: {int(counts[fullest])} particles (cell_capacity "
-        f"{config.cell_capacity}) centred at {np.round(centre, 4).tolist()} ({held})"
-    )
+def _outside_jaxsph() -> int:
+    """The ``stacklevel`` at which a warning issued by the caller points at the first frame
+    outside the jaxsph package (the user's call of ``simulate`` or ``sweep``)."""
+    package = os.path.dirname(__file__) + os.sep
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_code.co_filename.startswith(package):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 def history_dict(diags) -> dict[str, np.ndarray]:
-    """Per-step diagnostics as series over the steps: forces split into ``name_x`` and
-    ``name_y``, the probe profiles (``StepDiagnostics.PROFILES``) kept as [steps, bins]."""
-    out = {}
-    for f in dataclasses.fields(diags):
-        value = np.asarray(getattr(diags, f.name))
-        if value.ndim == 2 and f.name not in StepDiagnostics.PROFILES:
-            out[f"{f.name}_x"], out[f"{f.name}_y"] = value[:, 0], value[:, 1]
-        else:
-            out[f.name] = value
-    return out
+    """Per-step diagnostics as numpy series over the steps (``StepDiagnostics.series``)."""
+    return jax.tree_util.tree_map(np.asarray, diags).series()
 
 
 def _snapshot(out: pathlib.Path, index: int, state: State):
@@ -471,8 +499,8 @@ def _concatenate(records: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {k: np.concatenate([r[k] for r in records]) for k in records[0]}
 
 
-def _write_series(out: pathlib.Path, snapshots, records, precision: str) -> None:
-    io.write_history(out / "history.h5", _concatenate(records))
+def _write_series(out: pathlib.Path, snapshots, history, precision: str) -> None:
+    io.write_history(out / "history.h5", history)
     if snapshots:
         paths, times, counts = zip(*snapshots, strict=True)
         io.write_xdmf(
@@ -486,5 +514,6 @@ def _write_series(out: pathlib.Path, snapshots, records, precision: str) -> None
 
 
 def plain_value(value):
+    """A number or nested list of numbers for JSON, from an array or scalar."""
     value = np.asarray(value)
     return value.item() if value.ndim == 0 else value.tolist()

@@ -4,9 +4,11 @@
 lists. Members whose static configuration (``Config``: resolution, models, capacity, ...)
 agree form a group; each group is one ``jax.vmap`` of the chunked ``rollout`` over the stacked
 initial states, ``Params`` and per-member step counts (members with fewer steps stop early
-through ``stop_at``), compiled once. Parameters that only enter ``Params`` (re, alpha, the
-shifting coefficient, the gradient blend, ...) therefore sweep in one program; a parameter that
-changes the configuration (nx, a model choice) makes one group per value.
+through ``stop_at``), compiled once and run in the chunk loop of ``driver.simulate``
+(``driver.ChunkedRun``; the compiled chunk is cached in the same way). Parameters that only
+enter ``Params`` (re, alpha, the shifting coefficient, the gradient blend, ...) therefore sweep
+in one program; a parameter that changes the configuration (nx, a model choice) makes one group
+per value.
 
 With several devices the batch axis is sharded over them (``jax.sharding``, one mesh axis
 "batch"; the batch is padded to a multiple of the device count by repeating its last member,
@@ -20,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import time
 import warnings
 
 import jax
@@ -29,17 +30,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxsph import scenes
-from jaxsph.driver import (
-    announce_raise,
-    chunk_plan,
-    chunk_rollout,
-    history_dict,
-    plain_value,
-    raised_capacities,
-    status_message,
-    with_capacity,
-)
-from jaxsph.progress import ProgressBar
+from jaxsph.driver import ChunkedRun, chunk_plan, plain_value
+from jaxsph.health import status_message
 from jaxsph.scenes import ParameterError, Scene
 from jaxsph.state import Kind
 
@@ -84,10 +76,6 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def _member(tree, i: int):
-    return jax.tree_util.tree_map(lambda x: x[i], tree)
-
-
 def _shard(tree, n_devices: int):
     mesh = Mesh(np.array(jax.devices()[:n_devices]), ("batch",))
     sharding = NamedSharding(mesh, PartitionSpec("batch"))
@@ -97,7 +85,7 @@ def _shard(tree, n_devices: int):
 def run_group(
     group: list[Scene], *, devices: int = 1, progress: bool = False
 ) -> tuple[list, list[dict], float, float, list[dict]]:
-    """Run scenes sharing one Config as one vmapped program.
+    """Run scenes sharing one Config as one vmapped program (``driver.ChunkedRun``).
 
     Returns (final states, histories, compile seconds, run seconds), one entry per member, and
     the capacity raises (``member``: the index in ``group`` of the state that needed it).
@@ -108,66 +96,26 @@ def run_group(
     params = _stack([s.params for s in padded])
     first = np.asarray([int(s.state.step) for s in padded])
     stop = jnp.asarray(first + np.asarray([s.n_steps for s in padded]), dtype=jnp.int32)
-    n_max = max(s.n_steps for s in group)
-    n_chunks, length, _ = chunk_plan(n_max, 0)
+    n_chunks, length, _ = chunk_plan(max(s.n_steps for s in group), 0)
     if devices > 1:
         state, params, stop = _shard((state, params, stop), devices)
-
-    def compile_chunk(config, state):
-        def chunk(s, p, k):
-            return chunk_rollout(config, s, p, length, k)
-
-        return jax.jit(jax.vmap(chunk)).lower(state, params, stop).compile()
-
-    t0 = time.perf_counter()
-    compiled = compile_chunk(group[0].config, state)
-    compile_s = time.perf_counter() - t0
-    bar = ProgressBar(n_max, label=f"sweep of {n_members}", enabled=progress)
-    records, raises = [], []
-    start = time.perf_counter()
-    for _ in range(n_chunks):
-        begin = state
-        state, diags, taken = compiled(begin, params, stop)
-        while needed := _group_raises(group, begin, state):
-            for name, (new, i) in needed.items():
-                record = announce_raise(
-                    group[0].config, name, new, _member(state, i), _member(begin, i)
-                )
-                raises.append({**record, "member": i})
-                group = [with_capacity(s, name, new) for s in group]
-            t0 = time.perf_counter()
-            compiled = compile_chunk(group[0].config, begin)
-            compile_s += time.perf_counter() - t0
-            state, diags, taken = compiled(begin, params, stop)
-        records.append((jax.tree_util.tree_map(np.asarray, diags), np.asarray(taken)))
-        done = int(np.max(np.asarray(state.step) - first))
-        bar.update(done, t=float(np.max(np.asarray(state.time))))
-        running = (np.asarray(state.status) == 0) & (np.asarray(state.step) < np.asarray(stop))
-        if not np.any(running):
-            break
-    bar.close()
-    run_s = time.perf_counter() - start
-    finals, histories = [], []
-    for i in range(n_members):
-        finals.append(_member(state, i))
-        parts = [{k: v[t[i]] for k, v in history_dict(_member(d, i)).items()} for d, t in records]
-        histories.append({k: np.concatenate([p[k] for p in parts]) for k in parts[0]})
-    return finals, histories, compile_s, run_s, raises
-
-
-def _group_raises(group: list[Scene], begin, state) -> dict[str, tuple[int, int]]:
-    """{capacity: (new value, member that needs the most)} over the members that were
-    running at the chunk's start and stopped on an automatic capacity
-    (``driver.raised_capacities``); empty when no member needs one."""
-    needed: dict[str, tuple[int, int]] = {}
-    was, now = np.asarray(begin.status), np.asarray(state.status)
-    for i, scene in enumerate(group):
-        if was[i] or not now[i]:
-            continue
-        for name, new in raised_capacities(scene, _member(state, i)):
-            if new > needed.get(name, (0, 0))[0]:
-                needed[name] = (new, i)
-    return needed
+    run = ChunkedRun(
+        group,
+        state,
+        params,
+        stop,
+        length,
+        batched=True,
+        devices=devices,
+        progress=progress,
+        label=f"sweep of {n_members}",
+    )
+    final = state
+    for _, last in run.chunks(state, 0, n_chunks):
+        final = last  # a sweep writes nothing between chunks
+    finals = [run.member(final, i) for i in range(n_members)]
+    histories = [run.history(i) for i in range(n_members)]
+    return finals, histories, run.compile_s, run.run_s, run.raises
 
 
 def sweep(

@@ -65,8 +65,8 @@ def interrupted(scene, tmp_path_factory):
     out_dir = tmp_path_factory.mktemp("interrupted")
     compiled_chunk = driver._compiled_chunk
 
-    def dying_chunk(*args):
-        compiled = compiled_chunk(*args)
+    def dying_chunk(*args, **kwargs):
+        compiled = compiled_chunk(*args, **kwargs)
         calls = itertools.count()
 
         def chunk(*inputs):
@@ -303,6 +303,7 @@ def _run(argv):
     return rc, out.getvalue(), err.getvalue()
 
 
+@pytest.mark.integration
 def test_killed_cli_run_resumes_bit_identical(scene, reference, tmp_path):
     out_dir = tmp_path / "killed"
     argv = ["run", TGV, *SET, "--checkpoint-every", str(EVERY), "--quiet"]

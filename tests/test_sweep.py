@@ -120,6 +120,7 @@ SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.integration
 def test_sharded_sweep_on_two_cpu_devices_agrees_with_unsharded():
     env = dict(os.environ)
     env["XLA_FLAGS"] = (
