@@ -17,10 +17,9 @@ which places the zero-velocity point at the wall particles, half a spacing behin
 *free slip* drops the wall particles from the viscous sum, and the wall particles carry the
 tangential part of the fluid velocity around them (``free_slip_velocity``), so that velocity
 gradients (divergence, the PPE's strain term, the Taylor correction of shifting) see no shear
-at the wall. Wall particles at rest there would act as a no-slip wall in those operators: the
-first fluid row along a free-slip channel side then gained speed step after step (measured:
-2.2-2.8 U at the outflow end of the cylinder channel, Re 100, D/dx 6, against 1.5-1.7 U with
-the tangential wall velocity or periodic sides).
+at the wall. Wall particles at rest there would act as a no-slip wall in those operators, and
+the first fluid row along a free-slip channel side would gain speed step after step
+(docs/design.md).
 
 The pressure Poisson equation couples fluid particles only (no flux through the wall: a
 discrete homogeneous Neumann condition); wall particles then receive the pressure extrapolated
@@ -34,10 +33,13 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
+
+from jaxsph.state import Config, Kind, Params, State, Status
 
 
 class AbstractSolid(abc.ABC):
@@ -199,12 +201,9 @@ class ChannelBuffers:
     buffer length upstream into a free slot. Outflow buffer ``[outflow_start, outflow_end)``:
     fluid crossing ``outflow_start`` takes the reference pressure 0 (a Dirichlet value of the
     PPE) and moves along x with the row-wise mean u_x of the fluid just upstream (zero
-    gradient, ``integrate.buffer_velocity``); past ``outflow_end`` its slot is freed. Pressures
-    frozen at crossing (the seed's outflow) take the PPE's reference from the fluid's own past
-    values, and its level ratchets up: measured at Re 100, D/dx 6 (``python
-    experiments/cylinder_drift.py``), the mean outflow pressure rose from 0.7 to 11.7 and,
-    through the momentum-exchange force's sensitivity to a constant pressure, the mean Cd per
-    10 D/U from 2.2 to 4.1; with the reference 0 it stays at 2.03-2.11 over t = 40-80.
+    gradient, ``buffer_velocity``); past ``outflow_end`` its slot is freed. Pressures
+    frozen at crossing (the seed's outflow) would take the PPE's reference from the fluid's own
+    past values, and the pressure level, and with it the drag, would drift (docs/design.md).
 
     Attributes:
         inflow_start, inflow_end, outflow_start, outflow_end: buffer limits in x.
@@ -212,7 +211,7 @@ class ChannelBuffers:
         profile: "uniform" or "parabolic" (mean speed U, peak 1.5 U).
         ramp_time: the inflow speed rises as U (1 - cos(pi t / ramp_time)) / 2 up to it.
         balance_sections: x of the two sections of the channel's x-momentum balance
-            (``integrate.channel_balance``), or None: not recorded.
+            (``channel_balance``), or None: not recorded.
     """
 
     inflow_start: float
@@ -250,9 +249,8 @@ class RotationPulse:
     change: a rotating circle is the same circle).
 
     Breaks the symmetry of a steady wake so that vortex shedding starts without waiting for
-    round-off to grow (a cylinder at Re 60, D/dx 10, still had a growing lift amplitude at
-    t = 95 D/U without it). Standard practice in cylinder CFD; the shedding that follows is
-    that of the unperturbed flow (checked in docs/cylinder.md, "Triggering the shedding").
+    round-off to grow. Standard practice in cylinder CFD; the shedding that follows is that of
+    the unperturbed flow (docs/validation/cylinder.md).
 
     Attributes:
         solid: index into ``Config.solids`` of the rotating body.
@@ -279,3 +277,177 @@ class RotationPulse:
         omega = self.rate(t)
         rx, ry = x[:, 0] - self.center[0], x[:, 1] - self.center[1]
         return jnp.stack([-omega * ry, omega * rx], axis=-1)
+
+
+class SolidGeometry(NamedTuple):
+    """The solids seen from every particle at one set of positions, computed once per step.
+
+    ``sdf[k]`` and ``sdf_gradient[k]`` are solid k's signed distance (positive inside) and its
+    gradient (the unit normal pointing into the solid) at each particle; ``owner`` is the solid
+    each particle lies deepest in (the solid a wall particle belongs to). XLA drops what a step
+    does not use.
+    """
+
+    sdf: tuple[Float[Array, " n"], ...]
+    sdf_gradient: tuple[Float[Array, "n 2"], ...]
+    owner: Int[Array, " n"]
+
+
+def solid_geometry(solids: tuple[AbstractSolid, ...], x: Float[Array, "n 2"]) -> SolidGeometry:
+    """Signed distances, their gradients and the owning solid of points ``x``."""
+    sdfs = [solid.sdf(x) for solid in solids]
+    return SolidGeometry(
+        sdf=tuple(sdfs),
+        sdf_gradient=tuple(jax.vmap(jax.grad(solid.sdf))(x) for solid in solids),
+        owner=solid_owner(solids, sdfs) if solids else jnp.zeros(x.shape[0], jnp.int32),
+    )
+
+
+def wall_pairs(config: Config, state: State, pairs, geometry: SolidGeometry):
+    """(wall-neighbour mask, no-slip factor beta_ij, owning solid of each neighbour) per pair.
+
+    Each wall particle belongs to the solid it lies deepest in; beta follows that solid's
+    wall-velocity model with distances to that solid's surface (Morris et al. 1997).
+    """
+    owner = pairs.gather(geometry.owner)
+    beta = jnp.zeros(pairs.mask.shape, dtype=state.position.dtype)
+    for k, solid in enumerate(config.solids):
+        model = solid.model or config.wall_velocity_model
+        sdf = geometry.sdf[k]
+        b_k = no_slip_factor(model, -sdf, pairs.gather(sdf), config.dx)
+        beta = jnp.where(owner == k, b_k, beta)
+    return pairs.gather(state.is_wall), beta, owner
+
+
+@jax.named_scope("boundaries")
+def free_slip_walls(config: Config, state: State, pairs, geometry: SolidGeometry):
+    """Velocities with the particles of free-slip solids moving tangentially with the fluid
+    around them (``free_slip_velocity``; normal from the gradient of the solid's signed
+    distance)."""
+    velocity = state.velocity
+    for k in config.free_slip_solids:
+        u_wall, has_fluid = free_slip_velocity(
+            pairs, state.velocity, state.is_fluid, geometry.sdf_gradient[k]
+        )
+        own = state.is_wall & (geometry.owner == k) & has_fluid
+        velocity = jnp.where(own[:, None], u_wall, velocity)
+    return velocity
+
+
+@jax.named_scope("boundaries")
+def pulse_velocity(config: Config, state: State, t, geometry: SolidGeometry):
+    """Velocities with the wall particles of ``config.rotation_pulse``'s solid in its rigid
+    rotation at time t (the mid-step time; zero outside the pulse)."""
+    pulse = config.rotation_pulse
+    own = state.is_wall & (geometry.owner == pulse.solid)
+    return jnp.where(own[:, None], pulse.velocity(state.position, t), state.velocity)
+
+
+@jax.named_scope("boundaries")
+def buffer_velocity(config: Config, state: State, params: Params):
+    """Velocities of buffer particles at the start of a step.
+
+    Inflow: the prescribed profile. Outflow: zero-gradient in x, row by row, parallel to the
+    axis: each outflow particle moves with (max(<u_x>, 0), 0), <u_x> the mean of the fluid in
+    its row (height dx) of the strip one kernel support upstream of ``outflow_start`` (a row
+    without fluid keeps its velocity). Velocities frozen at crossing let the slow particles of
+    a wake be overtaken inside the buffer and pile up until the cell list overflows; a row mean
+    of u_y piles up rows moving towards each other; u_y = 0 does neither (docs/design.md).
+    """
+    buffers = config.buffers
+    kind, x, y, t = state.kind, state.position[:, 0], state.position[:, 1], state.time
+    u_in = buffers.inflow_velocity(y, t, params.inflow_speed)
+    u = jnp.where((kind == Kind.INFLOW)[:, None], u_in, state.velocity)
+
+    n_rows = max(1, round((buffers.y_upper - buffers.y_lower) / config.dx))
+    row = jnp.clip(jnp.floor((y - buffers.y_lower) / config.dx), 0, n_rows - 1).astype(jnp.int32)
+    strip = (
+        (kind == Kind.FLUID)
+        & (x >= buffers.outflow_start - config.cutoff)
+        & (x < buffers.outflow_start)
+    )
+    weight = strip.astype(u.dtype)
+    count = jax.ops.segment_sum(weight, row, num_segments=n_rows)
+    total = jax.ops.segment_sum(weight[:, None] * state.velocity, row, num_segments=n_rows)
+    mean = total / jnp.maximum(count, 1.0)[:, None]
+    mean = jnp.stack([jnp.maximum(mean[:, 0], 0.0), jnp.zeros_like(mean[:, 1])], axis=1)
+    filled = count[row] > 0
+    outflow = (kind == Kind.OUTFLOW) & filled
+    return jnp.where(outflow[:, None], mean[row], u)
+
+
+@jax.named_scope("boundaries")
+def buffer_transitions(buffers, state: State, params: Params) -> State:
+    """Kind changes at the channel buffers, with slot recycling (fixed capacity).
+
+    Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
+    becomes outflow (reference pressure 0 from now on, velocity from ``buffer_velocity``); inflow
+    particles past ``inflow_end`` become fluid, and each spawns a replacement one buffer length
+    upstream in a free slot (the i-th crossing particle takes the i-th free slot, so no slot is
+    booked twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to
+    the profile at the new time.
+    """
+    x, kind = state.position, state.kind
+    n = kind.shape[0]
+    freed = (kind == Kind.OUTFLOW) & (x[:, 0] >= buffers.outflow_end)
+    leaving = (kind == Kind.FLUID) & (x[:, 0] >= buffers.outflow_start)
+    crossing = (kind == Kind.INFLOW) & (x[:, 0] >= buffers.inflow_end)
+    kind = jnp.where(freed, Kind.INACTIVE, kind)
+    kind = jnp.where(leaving, Kind.OUTFLOW, kind)
+    kind = jnp.where(crossing, Kind.FLUID, kind)
+
+    free = kind == Kind.INACTIVE
+    n_cross = jnp.sum(crossing)
+    source = jnp.nonzero(crossing, size=n, fill_value=0)[0]
+    free_rank = jnp.cumsum(free) - 1
+    take = free & (free_rank < n_cross)
+    src = source[jnp.clip(free_rank, 0, n - 1)]
+    length = buffers.inflow_end - buffers.inflow_start
+    spawn_x = x[src] - jnp.asarray([length, 0.0], dtype=x.dtype)[None, :]
+    x = jnp.where(take[:, None], spawn_x, x)  # freed slots stay put: inactive is masked out
+    kind = jnp.where(take, Kind.INFLOW, kind)
+    pressure = jnp.where(take, state.pressure[src], jnp.where(freed | leaving, 0.0, state.pressure))
+    inflow = kind == Kind.INFLOW
+    u_in = buffers.inflow_velocity(x[:, 1], state.time, params.inflow_speed)
+    velocity = jnp.where(inflow[:, None], u_in, jnp.where(freed[:, None], 0.0, state.velocity))
+    overflow = n_cross > jnp.sum(free)
+    status = state.status | jnp.where(overflow, Status.CAPACITY_OVERFLOW, 0).astype(jnp.int32)
+    return State(
+        position=x,
+        velocity=velocity,
+        pressure=pressure,
+        density=state.density,
+        mass=state.mass,
+        kind=kind.astype(jnp.int32),
+        time=state.time,
+        step=state.step,
+        status=status,
+    )
+
+
+@jax.named_scope("diagnostics")
+def channel_balance(config: Config, state: State, params: Params):
+    """Terms of the channel's x-momentum balance between the sections x_1 < x_2.
+
+    Returns (J_1, J_2, M): the momentum flux ``J = int (p + rho0 u_x^2) dy`` through each section
+    (the volume-weighted mean over the fluid within dx of it, times the channel width) and the
+    x-momentum ``M = sum m u_x`` of the fluid between them. Control-volume balance: the x-force
+    of the fluid on everything between the sections is ``F = J_1 - J_2 - dM/dt``; free-slip or
+    periodic sides carry no x-force, viscous normal stresses at the sections are neglected.
+    Checks the momentum-exchange force on a body against what the channel loses.
+    """
+    buffers = config.buffers
+    fluid, x = state.is_fluid, state.position[:, 0]
+    volume = state.mass / state.density
+    flux_density = state.pressure + params.density * state.velocity[:, 0] ** 2
+    width = buffers.y_upper - buffers.y_lower
+    fluxes = []
+    for x_s in buffers.balance_sections:
+        near = fluid & (jnp.abs(x - x_s) < config.dx)
+        weight = jnp.where(near, volume, 0.0)
+        mean = jnp.sum(weight * flux_density) / jnp.maximum(jnp.sum(weight), 1e-30)
+        fluxes.append(width * mean)
+    x_1, x_2 = buffers.balance_sections
+    between = fluid & (x > x_1) & (x < x_2)
+    momentum = jnp.sum(jnp.where(between, state.mass * state.velocity[:, 0], 0.0))
+    return fluxes[0], fluxes[1], momentum

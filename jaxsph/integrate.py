@@ -19,10 +19,8 @@ Why the middle term: the projection must make u^{n+1} divergence-free where it w
 at x^{n+1}, but the divergence is measured at x^{n+1/2}. Moving points by ``delta = dt/2 u``
 changes the divergence of a carried field by ``-tr(grad u grad delta)``, so the target at
 x^{n+1/2} is ``dt/2 tr(grad u grad u)`` instead of 0. Without it the pressure of the first step
-is half the physical one and the whole run lags by dt/2, a first-order error (measured on the
-Taylor-Green vortex, nx = 32, t = 0.1, no shifting: velocity L2 error 3.4, 1.8, 0.83, 0.39 % at
-cfl = 0.4, 0.2, 0.1, 0.05 without the term; 0.30, 0.30, 0.34, 0.38 % with it, where the
-spatial error dominates).
+is half the physical one and the whole run lags by dt/2, a first-order error in time
+(docs/design.md).
 
 Only the components a configuration needs are traced: no correction matrix for the sum or
 difference models, no shifting pass when shifting is off, no wall terms without walls, no body
@@ -34,6 +32,7 @@ scans it; it is pure and un-jitted, so ``grad``/``vmap``/``jit`` compose outside
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 
@@ -43,10 +42,9 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from jaxsph import boundaries, diagnostics, multigrid, operators, pressure, shifting
+from jaxsph.health import health_bits
 from jaxsph.neighbors import find_neighbors, wrap_periodic
-from jaxsph.state import Config, Kind, Params, State, Status
-
-CG_FAIL_FACTOR = 10.0  # flag CG_NOT_CONVERGED when the true residual exceeds this x cg_tol
+from jaxsph.state import Config, Kind, Params, State
 
 
 class StepDiagnostics(eqx.Module):
@@ -77,8 +75,22 @@ class StepDiagnostics(eqx.Module):
     wake_volume: Float[Array, " b"]
     status: Array
 
+    def series(self) -> dict[str, Array]:
+        """The diagnostics as named series over the steps: forces split into ``name_x`` and
+        ``name_y``, the probe profiles (``PROFILES``) kept as [steps, bins]. Works on traced
+        arrays (``jaxsph.sensitivity``) and on numpy ones (``driver.history_dict``)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value.ndim == 2 and f.name not in self.PROFILES:
+                out[f"{f.name}_x"], out[f"{f.name}_y"] = value[:, 0], value[:, 1]
+            else:
+                out[f.name] = value
+        return out
+
 
 def uses_correction(config: Config) -> bool:
+    """Whether the gradient model needs the Oger et al. (2007) correction matrices."""
     return config.gradient_model in ("corrected", "blend")
 
 
@@ -91,22 +103,6 @@ def particle_volume(config: Config, state: State, density, params: Params):
 def correction_for(config: Config, pairs, volume):
     """The Oger correction matrices L_i where the gradient model uses them, else None."""
     return operators.correction_matrix(pairs, volume) if uses_correction(config) else None
-
-
-def wall_pairs(config: Config, state: State, pairs):
-    """(wall-neighbour mask, no-slip factor beta_ij, owning solid of each neighbour) per pair.
-
-    Each wall particle belongs to the solid it lies deepest in; beta follows that solid's
-    wall-velocity model with distances to that solid's surface (Morris et al. 1997).
-    """
-    sdfs = [solid.sdf(state.position) for solid in config.solids]
-    owner = pairs.gather(boundaries.solid_owner(config.solids, sdfs))
-    beta = jnp.zeros(pairs.mask.shape, dtype=state.position.dtype)
-    for k, solid in enumerate(config.solids):
-        model = solid.model or config.wall_velocity_model
-        b_k = boundaries.no_slip_factor(model, -sdfs[k], pairs.gather(sdfs[k]), config.dx)
-        beta = jnp.where(owner == k, b_k, beta)
-    return pairs.gather(state.is_wall), beta, owner
 
 
 def velocity_laplacian_terms(state: State, pairs, lap_coeff, walls):
@@ -125,9 +121,8 @@ def body_reference_pressure(state: State, pairs, pressure, body_j):
     extrapolated from the fluid): the constant subtracted before the momentum exchange.
 
     A constant pressure exerts no net force on a closed body, but the discrete exchange sum over
-    disordered particles does not vanish for it: measured at Re 100, D/dx 6, t = 30-31, 0.03-0.27
-    in Cd and up to 0.11 in Cl per unit of pressure offset. Measured from p minus this mean, the
-    force does not depend on the level of the PPE's pressure.
+    disordered particles does not vanish for it (docs/design.md). Measured from p minus this
+    mean, the force does not depend on the level of the PPE's pressure.
     """
     sel = body_j & state.is_fluid[:, None]
     total = jnp.sum(jnp.where(sel, pairs.gather(pressure), 0.0))
@@ -147,6 +142,7 @@ def shift_particles(
     config: Config,
     state: State,
     pairs,
+    solids: boundaries.SolidGeometry,
     params: Params,
     volume,
     correction,
@@ -177,9 +173,8 @@ def shift_particles(
         config.dx,
         taper_radius=config.cutoff if config.shifting_taper else None,
     )
-    for solid in config.solids:
-        normal = -jax.vmap(jax.grad(solid.sdf))(state.position)
-        shift = shifting.stop_at_surfaces(shift, -solid.sdf(state.position), normal)
+    for sdf, sdf_gradient in zip(solids.sdf, solids.sdf_gradient, strict=True):
+        shift = shifting.stop_at_surfaces(shift, -sdf, -sdf_gradient)
     shifted_u, shifted_p = shifting.taylor_correct(
         pairs, correction, volume, shift, velocity, pressure
     )
@@ -212,9 +207,7 @@ def make_step(config: Config):
         fluid, active, moving = state.is_fluid, state.active, state.moving
         dt = params.dt
         if buffers is not None:
-            state = eqx.tree_at(lambda s: s.velocity, state, buffer_velocity(config, state, params))
-        if config.rotation_pulse is not None:
-            velocity = pulse_velocity(config, state, state.time + 0.5 * dt)
+            velocity = boundaries.buffer_velocity(config, state, params)
             state = eqx.tree_at(lambda s: s.velocity, state, velocity)
         # 0. drift to the mid-step positions x^{n+1/2} = x^n + dt/2 u^n
         x_half = jnp.where(
@@ -223,14 +216,20 @@ def make_step(config: Config):
         state = eqx.tree_at(lambda s: s.position, state, wrap_periodic(config, x_half))
         nbrs = find_neighbors(config, state.position, active)
         pairs = operators.pair_geometry(config, state.position, nbrs)
+        # the solids seen from x^{n+1/2}, once for the step (walls do not move in the drift)
+        solids = boundaries.solid_geometry(config.solids, state.position)
+        if config.rotation_pulse is not None:
+            velocity = boundaries.pulse_velocity(config, state, state.time + 0.5 * dt, solids)
+            state = eqx.tree_at(lambda s: s.velocity, state, velocity)
         if config.free_slip_solids:
-            state = eqx.tree_at(lambda s: s.velocity, state, free_slip_walls(config, state, pairs))
+            velocity = boundaries.free_slip_walls(config, state, pairs, solids)
+            state = eqx.tree_at(lambda s: s.velocity, state, velocity)
 
         rho = operators.summation_density(config, pairs, state.mass, active)
         volume, rho_model = particle_volume(config, state, rho, params)
         correction = correction_for(config, pairs, volume)
         lap_coeff = operators.laplacian_coefficients(config, pairs, volume)
-        walls = wall_pairs(config, state, pairs) if config.has_walls else None
+        walls = boundaries.wall_pairs(config, state, pairs, solids) if config.has_walls else None
 
         # 1. predictor
         lap_terms = velocity_laplacian_terms(state, pairs, lap_coeff, walls)
@@ -278,7 +277,7 @@ def make_step(config: Config):
         x_shifted, p_new = state.position, p
         if config.shifting:
             x_shifted, u_new, p_new = shift_particles(
-                config, state, pairs, params, volume, correction, lap_terms, u_new, p
+                config, state, pairs, solids, params, volume, correction, lap_terms, u_new, p
             )
         x_new = x_shifted + 0.5 * dt * u_new
         x_new = wrap_periodic(config, jnp.where(moving[:, None], x_new, state.position))
@@ -312,9 +311,9 @@ def make_step(config: Config):
             | health_bits(config, state, x_new, u_new, residual, density_error),
         )
         if buffers is not None:
-            new = buffer_transitions(buffers, new, params)
+            new = boundaries.buffer_transitions(buffers, new, params)
         balance = (
-            channel_balance(config, new, params)
+            boundaries.channel_balance(config, new, params)
             if buffers is not None and buffers.balance_sections is not None
             else (jnp.zeros((), dtype=x_new.dtype),) * 3
         )
@@ -351,146 +350,6 @@ def make_step(config: Config):
     return step
 
 
-@jax.named_scope("boundaries")
-def free_slip_walls(config: Config, state: State, pairs):
-    """Velocities with the particles of free-slip solids moving tangentially with the fluid
-    around them (``boundaries.free_slip_velocity``; normal from the gradient of the solid's
-    signed distance)."""
-    sdfs = [solid.sdf(state.position) for solid in config.solids]
-    owner = boundaries.solid_owner(config.solids, sdfs)
-    velocity = state.velocity
-    for k in config.free_slip_solids:
-        normal = jax.vmap(jax.grad(config.solids[k].sdf))(state.position)
-        u_wall, has_fluid = boundaries.free_slip_velocity(
-            pairs, state.velocity, state.is_fluid, normal
-        )
-        own = state.is_wall & (owner == k) & has_fluid
-        velocity = jnp.where(own[:, None], u_wall, velocity)
-    return velocity
-
-
-@jax.named_scope("boundaries")
-def pulse_velocity(config: Config, state: State, t):
-    """Velocities with the wall particles of ``config.rotation_pulse``'s solid in its rigid
-    rotation at time t (the mid-step time; zero outside the pulse)."""
-    pulse = config.rotation_pulse
-    sdfs = [solid.sdf(state.position) for solid in config.solids]
-    own = state.is_wall & (boundaries.solid_owner(config.solids, sdfs) == pulse.solid)
-    return jnp.where(own[:, None], pulse.velocity(state.position, t), state.velocity)
-
-
-@jax.named_scope("boundaries")
-def buffer_velocity(config: Config, state: State, params: Params):
-    """Velocities of buffer particles at the start of a step.
-
-    Inflow: the prescribed profile. Outflow: zero-gradient in x, row by row, parallel to the
-    axis: each outflow particle moves with (max(<u_x>, 0), 0), <u_x> the mean of the fluid in
-    its row (height dx) of the strip one kernel support upstream of ``outflow_start`` (a row
-    without fluid keeps its velocity). Velocities frozen at crossing, the alternative, let the
-    slow particles of a wake be overtaken inside the buffer and pile up until the cell list
-    overflows (measured: every Re >= 70 run at D/dx 6 stopped so at t ~ 25-29 D/U). The row
-    mean of u_y was tried too: rows moving towards each other piled up in one cell (pseudo
-    no-slip, Re 80, D/dx 6: 13 outflow particles at t = 28); with u_y = 0 the run ends healthy.
-    """
-    buffers = config.buffers
-    kind, x, y, t = state.kind, state.position[:, 0], state.position[:, 1], state.time
-    u_in = buffers.inflow_velocity(y, t, params.inflow_speed)
-    u = jnp.where((kind == Kind.INFLOW)[:, None], u_in, state.velocity)
-
-    n_rows = max(1, round((buffers.y_upper - buffers.y_lower) / config.dx))
-    row = jnp.clip(jnp.floor((y - buffers.y_lower) / config.dx), 0, n_rows - 1).astype(jnp.int32)
-    strip = (
-        (kind == Kind.FLUID)
-        & (x >= buffers.outflow_start - config.cutoff)
-        & (x < buffers.outflow_start)
-    )
-    weight = strip.astype(u.dtype)
-    count = jax.ops.segment_sum(weight, row, num_segments=n_rows)
-    total = jax.ops.segment_sum(weight[:, None] * state.velocity, row, num_segments=n_rows)
-    mean = total / jnp.maximum(count, 1.0)[:, None]
-    mean = jnp.stack([jnp.maximum(mean[:, 0], 0.0), jnp.zeros_like(mean[:, 1])], axis=1)
-    filled = count[row] > 0
-    outflow = (kind == Kind.OUTFLOW) & filled
-    return jnp.where(outflow[:, None], mean[row], u)
-
-
-@jax.named_scope("boundaries")
-def buffer_transitions(buffers, state: State, params: Params) -> State:
-    """Kind changes at the channel buffers, with slot recycling (fixed capacity).
-
-    Outflow particles past ``outflow_end`` free their slot; fluid past ``outflow_start``
-    becomes outflow (reference pressure 0 from now on, velocity from ``buffer_velocity``); inflow
-    particles past ``inflow_end`` become fluid, and each spawns a replacement one buffer length
-    upstream in a free slot (the i-th crossing particle takes the i-th free slot, so no slot is
-    booked twice). Too few free slots sets ``CAPACITY_OVERFLOW``. Inflow velocities are set to
-    the profile at the new time.
-    """
-    x, kind = state.position, state.kind
-    n = kind.shape[0]
-    freed = (kind == Kind.OUTFLOW) & (x[:, 0] >= buffers.outflow_end)
-    leaving = (kind == Kind.FLUID) & (x[:, 0] >= buffers.outflow_start)
-    crossing = (kind == Kind.INFLOW) & (x[:, 0] >= buffers.inflow_end)
-    kind = jnp.where(freed, Kind.INACTIVE, kind)
-    kind = jnp.where(leaving, Kind.OUTFLOW, kind)
-    kind = jnp.where(crossing, Kind.FLUID, kind)
-
-    free = kind == Kind.INACTIVE
-    n_cross = jnp.sum(crossing)
-    source = jnp.nonzero(crossing, size=n, fill_value=0)[0]
-    free_rank = jnp.cumsum(free) - 1
-    take = free & (free_rank < n_cross)
-    src = source[jnp.clip(free_rank, 0, n - 1)]
-    length = buffers.inflow_end - buffers.inflow_start
-    spawn_x = x[src] - jnp.asarray([length, 0.0], dtype=x.dtype)[None, :]
-    x = jnp.where(take[:, None], spawn_x, x)  # freed slots stay put: inactive is masked out
-    kind = jnp.where(take, Kind.INFLOW, kind)
-    pressure = jnp.where(take, state.pressure[src], jnp.where(freed | leaving, 0.0, state.pressure))
-    inflow = kind == Kind.INFLOW
-    u_in = buffers.inflow_velocity(x[:, 1], state.time, params.inflow_speed)
-    velocity = jnp.where(inflow[:, None], u_in, jnp.where(freed[:, None], 0.0, state.velocity))
-    overflow = n_cross > jnp.sum(free)
-    status = state.status | jnp.where(overflow, Status.CAPACITY_OVERFLOW, 0).astype(jnp.int32)
-    return State(
-        position=x,
-        velocity=velocity,
-        pressure=pressure,
-        density=state.density,
-        mass=state.mass,
-        kind=kind.astype(jnp.int32),
-        time=state.time,
-        step=state.step,
-        status=status,
-    )
-
-
-@jax.named_scope("diagnostics")
-def channel_balance(config: Config, state: State, params: Params):
-    """Terms of the channel's x-momentum balance between the sections x_1 < x_2.
-
-    Returns (J_1, J_2, M): the momentum flux ``J = int (p + rho0 u_x^2) dy`` through each section
-    (the volume-weighted mean over the fluid within dx of it, times the channel width) and the
-    x-momentum ``M = sum m u_x`` of the fluid between them. Control-volume balance: the x-force
-    of the fluid on everything between the sections is ``F = J_1 - J_2 - dM/dt``; free-slip or
-    periodic sides carry no x-force, viscous normal stresses at the sections are neglected.
-    Checks the momentum-exchange force on a body against what the channel loses.
-    """
-    buffers = config.buffers
-    fluid, x = state.is_fluid, state.position[:, 0]
-    volume = state.mass / state.density
-    flux_density = state.pressure + params.density * state.velocity[:, 0] ** 2
-    width = buffers.y_upper - buffers.y_lower
-    fluxes = []
-    for x_s in buffers.balance_sections:
-        near = fluid & (jnp.abs(x - x_s) < config.dx)
-        weight = jnp.where(near, volume, 0.0)
-        mean = jnp.sum(weight * flux_density) / jnp.maximum(jnp.sum(weight), 1e-30)
-        fluxes.append(width * mean)
-    x_1, x_2 = buffers.balance_sections
-    between = fluid & (x > x_1) & (x < x_2)
-    momentum = jnp.sum(jnp.where(between, state.mass * state.velocity[:, 0], 0.0))
-    return fluxes[0], fluxes[1], momentum
-
-
 def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
     """Diagnostics of a step that was not taken (stopped run or past ``stop_at``)."""
     zero = jnp.zeros((), dtype=state.time.dtype)
@@ -513,42 +372,6 @@ def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
     )
 
 
-ESCAPE_DEPTH = 0.5  # dx: how deep inside a solid a fluid particle may sit before it escaped
-
-
-def escaped(config: Config, x: Array, fluid: Array):
-    """Where fluid particles have left the fluid region: (beyond [n, 2], the bounded axes on
-    which x lies outside the box; inside [n, S], deeper than ``ESCAPE_DEPTH`` dx in solid s;
-    depth [n, S] in dx, the solids' signed distances, positive inside; S = 0 without walls).
-    jax.numpy throughout: the step's health check and the driver's diagnosis share it."""
-    bounded = jnp.asarray([[not p for p in config.periodic]])
-    lower, upper = (jnp.asarray([bound], x.dtype) for bound in (config.lower, config.upper))
-    beyond = fluid[:, None] & bounded & ((x < lower) | (x > upper))
-    sdfs = [s.sdf(x) for s in (config.solids if config.has_walls else ())]
-    sdf = jnp.stack(sdfs, axis=1) if sdfs else jnp.zeros((x.shape[0], 0), x.dtype)
-    return beyond, fluid[:, None] & (sdf > ESCAPE_DEPTH * config.dx), sdf / config.dx
-
-
-@jax.named_scope("diagnostics")
-def health_bits(config: Config, state: State, x_new, u_new, residual, density_error) -> Array:
-    """Status bits for non-finite values, escaped particles (``escaped``), an unconverged PPE
-    and (when ``config.max_density_error`` > 0) a density error above it."""
-    fluid = state.is_fluid
-    finite = jnp.all(jnp.where(fluid[:, None], jnp.isfinite(x_new) & jnp.isfinite(u_new), True))
-    beyond, inside, _ = escaped(config, x_new, fluid)
-    outside = jnp.any(beyond) | jnp.any(inside)
-    cg_failed = ~(residual <= CG_FAIL_FACTOR * config.cg_tol)  # NaN residual counts as failed
-    bits = (
-        jnp.where(finite, 0, Status.NONFINITE)
-        | jnp.where(outside, Status.OUT_OF_DOMAIN, 0)
-        | jnp.where(cg_failed, Status.CG_NOT_CONVERGED, 0)
-    )
-    if config.max_density_error > 0:
-        too_far = density_error > config.max_density_error
-        bits = bits | jnp.where(too_far, Status.DENSITY_ERROR, 0)
-    return bits.astype(jnp.int32)
-
-
 def rollout(
     config: Config,
     state: State,
@@ -568,7 +391,8 @@ def rollout(
 
     Args:
         config: static configuration.
-        state, params: initial state and parameters.
+        state: initial state.
+        params: parameters.
         n_steps: scan length (static).
         stop_at: absolute step index at which to stop (default: no limit).
         checkpoint: recompute each step in reverse mode (``jax.checkpoint``): O(1) memory per

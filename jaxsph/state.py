@@ -18,15 +18,18 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+from typing import TYPE_CHECKING
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from jaxsph.boundaries import AbstractSolid, ChannelBuffers, RotationPulse
 from jaxsph.diagnostics import LineProbe
 from jaxsph.kernels import AbstractKernel, WendlandC2
+
+if TYPE_CHECKING:  # boundaries imports this module; Config only names these types
+    from jaxsph.boundaries import AbstractSolid, ChannelBuffers, RotationPulse
 
 DIM = 2
 
