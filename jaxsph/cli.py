@@ -1,6 +1,7 @@
 """Command-line interface: ``jaxsph run SCENE --set k=v ... --out DIR``, ``jaxsph scenes``,
-``jaxsph grad SCENE --of OUTPUT --wrt PARAM,... [--fd-check]`` and
-``jaxsph sweep SCENE --vary PARAM=v1,v2,...`` and ``jaxsph bench [--n N ...]``.
+``jaxsph grad SCENE --of OUTPUT --wrt PARAM,... [--fd-check]``,
+``jaxsph sweep SCENE --vary PARAM=v1,v2,...``, ``jaxsph bench [--n N ...]`` and
+``jaxsph lift RUN_DIR [--window W] [--landau A_LO A_HI]``.
 
 Errors in the input are one line on stderr naming the parameter and its allowed range, with
 exit code 2 and no traceback; a run that stops unhealthy prints its diagnostic and exits 3
@@ -47,6 +48,8 @@ def parse_assignments(items: list[str]) -> dict[str, str]:
 
 
 def cmd_scenes(args) -> int:
+    """``jaxsph scenes``: print the presets, then each scene with its parameters (default,
+    allowed values, meaning)."""
     print("presets (--preset NAME, applied before --set):")
 
     def shown(values):
@@ -86,6 +89,9 @@ def one_line_warnings():
 
 
 def cmd_run(args) -> int:
+    """``jaxsph run``: build the scene, run it (resuming from a checkpoint with ``--resume``),
+    write its output folder and print the summary's status and metrics as one JSON line.
+    Exit 3 if the run stops unhealthy."""
     from jaxsph.driver import SimulationError, simulate
 
     every = args.checkpoint_every
@@ -121,6 +127,9 @@ def cmd_run(args) -> int:
 
 
 def cmd_grad(args) -> int:
+    """``jaxsph grad``: the value of an output and its gradient with respect to ``--wrt`` by
+    autodiff (``sensitivity.gradient``), optionally checked by central finite differences;
+    writes ``gradient.json`` and prints a JSON line. Exit 3 if the run stops unhealthy."""
     import pathlib
     import time
 
@@ -169,6 +178,9 @@ def parse_vary(items: list[str]) -> dict[str, list[str]]:
 
 
 def cmd_sweep(args) -> int:
+    """``jaxsph sweep``: run the members of a parameter sweep batched (``sweep.sweep``) and
+    write ``sweep.csv``, ``sweep.json``, each member's history and ``sweep.png``. Exit 3 if a
+    member stops unhealthy."""
     import csv
     import pathlib
 
@@ -213,6 +225,8 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    """``jaxsph bench``: time a step by phase for each particle count and precision
+    (``bench.bench_case``); writes ``bench.json`` and ``bench.md`` and prints the table."""
     import pathlib
 
     from jaxsph import bench, io
@@ -253,7 +267,91 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _run_force_filter(folder: Path) -> float:
+    """The ``force_filter`` of the run in ``folder``: from its ``summary.json``, or for a sweep
+    member (``OUT/members/NNN``) from the sweep's ``sweep.json``; else the default, 1 D/U."""
+    folder = folder.resolve()
+    sources = [folder / "summary.json"]
+    if folder.parent.name == "members":
+        sources.append(folder.parent.parent / "sweep.json")
+    for path in sources:
+        if path.is_file():
+            params = json.loads(path.read_text()).get("params") or {}
+            if "force_filter" in params:
+                return float(params["force_filter"])
+    return 1.0
+
+
+def cmd_lift(args) -> int:
+    """``jaxsph lift RUN_DIR``: lift and drag per time window of a finished cylinder run.
+
+    Reads ``RUN_DIR/history.h5`` (a run folder or a sweep member, ``OUT/members/NNN``) and
+    prints, per window of ``--window`` D/U counted back from the end
+    (``scenes.cylinder.lift_windows``): the mean, amplitude and rms of Cl, the window's St,
+    the mean Cd, and the shedding mode's mean envelope A and growth rate d ln A / dt. The
+    forces are filtered with the run's ``force_filter`` unless ``--force-filter`` is given.
+    ``--landau A_LO A_HI`` also fits d ln A / dt = sigma - l A^2 over the growth phase with
+    A_LO < A < A_HI (``diagnostics.landau_fit``). Writes ``RUN_DIR/lift_windows.json``.
+    """
+    from jaxsph import diagnostics, io
+    from jaxsph.scenes.cylinder import lift_and_envelope, lift_windows
+
+    folder = Path(args.run)
+    if not (folder / "history.h5").is_file():
+        raise ParameterError(f"{str(folder)!r} holds no history.h5 (a run or sweep member folder)")
+    if not args.window > 0:
+        raise ParameterError(f"--window must be positive; got {args.window}")
+    force_filter = _run_force_filter(folder) if args.force_filter is None else args.force_filter
+    if not force_filter >= 0:
+        raise ParameterError(f"--force-filter must be >= 0; got {force_filter}")
+    history = io.read_history(folder / "history.h5")
+    if "force_pressure_y" not in history:
+        raise ParameterError(f"the history in {str(folder)!r} records no body force")
+    if history["time"].size < 4:
+        raise ParameterError(f"the history in {str(folder)!r} has fewer than 4 samples")
+    rows = lift_windows(history, window=args.window, force_filter=force_filter)
+    print(
+        "| t | Cl mean | Cl amplitude | Cl rms | St | Cd mean | A | d ln A / dt |\n"
+        "|---|---|---|---|---|---|---|---|"
+    )
+
+    def number(value, spec):
+        return "-" if value is None else format(value, spec)
+
+    for r in rows:
+        print(
+            f"| {r['t_start']:.0f}-{r['t_end']:.0f} | {r['cl_mean']:+.4f} "
+            f"| {r['cl_amplitude']:.4f} | {r['cl_rms']:.4f} | {number(r['strouhal'], '.4f')} "
+            f"| {r['cd_mean']:.3f} | {r['envelope_mean']:.4f} "
+            f"| {number(r['growth_rate'], '+.4f')} |"
+        )
+    landau = None
+    if args.landau:
+        a_lo, a_hi = args.landau
+        _, _, _, envelope = lift_and_envelope(history, force_filter)
+        try:
+            landau = diagnostics.landau_fit(history["time"], envelope, a_lo, a_hi)
+        except ValueError as err:
+            raise ParameterError(f"--landau: {err}") from None
+        print(
+            f"Stuart-Landau fit over t = {landau['t_start']:.1f}-{landau['t_end']:.1f} "
+            f"({a_lo:g} < A < {a_hi:g}): sigma = {landau['sigma']:+.4f} U/D, "
+            f"l = {landau['l']:.3f}"
+        )
+    io.write_json_atomic(
+        folder / "lift_windows.json",
+        {
+            "window": args.window,
+            "force_filter": force_filter,
+            "windows": rows,
+            "landau": None if landau is None else {"a_lo": a_lo, "a_hi": a_hi, **landau},
+        },
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    """The ``jaxsph`` argument parser with its sub-commands (``jaxsph COMMAND --help``)."""
     parser = argparse.ArgumentParser(prog="jaxsph", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run a scene and write summary.json, history and snapshots")
@@ -330,10 +428,30 @@ def build_parser() -> argparse.ArgumentParser:
     bnc.add_argument("--preset", choices=tuple(scenes.PRESETS), help="numerical preset")
     bnc.add_argument("--out", help="output folder (default runs/bench)")
     bnc.set_defaults(func=cmd_bench)
+    lift = sub.add_parser(
+        "lift", help="lift and drag per time window of a cylinder run: lift_windows.json"
+    )
+    lift.add_argument("run", help="run folder with history.h5 (or a sweep member folder)")
+    lift.add_argument("--window", type=float, default=20.0, help="window length [D/U]")
+    lift.add_argument(
+        "--force-filter",
+        type=float,
+        help="running-mean width of the forces [D/U] (default: the run's force_filter)",
+    )
+    lift.add_argument(
+        "--landau",
+        type=float,
+        nargs=2,
+        metavar=("A_LO", "A_HI"),
+        help="fit d ln A / dt = sigma - l A^2 over the growth phase with A_LO < A < A_HI",
+    )
+    lift.set_defaults(func=cmd_lift)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command in ``argv`` (default: the command line) and return its exit code:
+    0, 2 for bad input, 3 for a run that stopped unhealthy, 141 for a closed stdout."""
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

@@ -1,8 +1,10 @@
 """Post-processing of flow-past-a-cylinder runs: Strouhal number and spectrum of the lift
-coefficient, window statistics of a force coefficient, the time-averaged velocity on a line
-(``LineProbe``, recorded in each step), recirculation (wake) length and the steady/shedding
-regime. Everything is non-dimensional (lengths in diameters D, times in D/U) and
-written with ``jax.numpy``, so it takes numpy or jax arrays. The Strouhal estimator is built to be
+coefficient, window statistics of a force coefficient, the envelope of the lift's oscillation
+and its growth rate (``lift_envelope``, ``envelope_growth``, ``landau_fit``), the
+time-averaged velocity on a line (``LineProbe``, recorded in each step), recirculation (wake)
+length and the steady/shedding regime. Everything is non-dimensional (lengths in diameters D,
+times in D/U) and, except the host-side growth fits and ``sph_interpolate``, written with
+``jax.numpy``, so it takes numpy or jax arrays. The Strouhal estimator is built to be
 smooth in the signal: the integer peak search on the spectrum only selects a frequency band, and
 the frequency itself is a soft-argmax of the windowed Fourier power over that band, a smooth
 function of the lift values whose band edges sit at the nulls of the Hann main lobe. Its
@@ -210,6 +212,48 @@ def lift_envelope(
     f = jnp.fft.fftfreq(2 * n, (t[-1] - t[0]) / (n - 1))
     gain = jnp.where(f > 0, 2 * jnp.exp(-0.5 * ((f - frequency) / (band * frequency)) ** 2), 0)
     return jnp.abs(jnp.fft.ifft(gain * spectrum))[:n]
+
+
+def envelope_growth(time: ArrayLike, envelope: ArrayLike) -> float:
+    """Growth rate d ln A / dt of an envelope (``lift_envelope``): the least-squares slope of
+    ln A against time (host-side float; NaN for fewer than 3 samples)."""
+    import numpy as np
+
+    t, a = np.asarray(time, np.float64), np.asarray(envelope, np.float64)
+    if t.size < 3:
+        return float("nan")
+    return float(np.polyfit(t, np.log(a), 1)[0])
+
+
+def landau_fit(time: ArrayLike, envelope: ArrayLike, a_lo: float, a_hi: float) -> dict:
+    """Fit the Stuart-Landau amplitude equation d ln A / dt = sigma - l A^2 to a growth phase.
+
+    The fit is the least-squares line of d ln A / dt (central differences) against A^2 over
+    the samples with ``a_lo < A`` before A first exceeds ``a_hi``: sigma is the linear growth
+    rate of the mode [U/D] and l its Landau constant. Host-side (numpy).
+
+    Returns:
+        ``{"sigma", "l", "t_start", "t_end", "samples"}`` (t: the fitted samples' range).
+
+    Raises:
+        ValueError: fewer than 3 samples in the growth phase.
+    """
+    import numpy as np
+
+    t, a = np.asarray(time, np.float64), np.asarray(envelope, np.float64)
+    above = a > a_hi
+    growth = np.arange(t.size) < (np.argmax(above) if above.any() else t.size)
+    sel = growth & (a > a_lo)
+    if sel.sum() < 3:
+        raise ValueError(f"fewer than 3 samples with {a_lo:g} < A before A > {a_hi:g}")
+    slope, sigma = np.polyfit(a[sel] ** 2, np.gradient(np.log(a), t)[sel], 1)
+    return {
+        "sigma": float(sigma),
+        "l": float(-slope),
+        "t_start": float(t[sel].min()),
+        "t_end": float(t[sel].max()),
+        "samples": int(sel.sum()),
+    }
 
 
 @dataclasses.dataclass(frozen=True)

@@ -17,22 +17,21 @@ A checkpointed step keeps its PPE solution, so the step recomputed in reverse mo
 solve the PPE again. Neighbour lists, shifting caps and buffer transitions are piecewise
 constant in theta: the gradient is the derivative of the smooth branch the run is on, and it
 agrees with finite differences only while a perturbation of theta does not change those
-discrete events (short horizons; see experiments/gradient_horizon.py for long ones).
+discrete events (short horizons; see experiments/studies/gradient_horizon.py for long ones).
 
 Outputs (``OUTPUTS``): every scene has ``kinetic_energy`` (final fluid kinetic energy,
-sum m |u|^2 / 2); taylor-green adds ``kinetic_energy_decay`` (KE(t_end) / KE(0)) and
-``kinetic_energy_rel_error`` (against the analytic e^{2bt}, b = -8 pi^2 nu for U = L = 1);
-cylinder adds ``cd_mean``, ``cd_pressure_mean``, ``cd_viscous_mean``, ``cl_mean``, ``cl_rms``
-(window statistics of the filtered force coefficients, as in summary.json) and ``strouhal``
-(the soft-argmax estimator of ``diagnostics.strouhal_number``, smooth in the lift signal) and
-``wake_length_over_d`` (zero crossing of the window-averaged centreline velocity: smooth in
-the velocities while the crossing stays between the same two bins, and NaN without one).
+sum m |u|^2 / 2, summed in float64: ``scenes.taylor_green.kinetic_energy``). A scene whose
+``SceneSpec`` has an ``outputs`` function adds its outputs, the function that also gives its
+summary's metrics: taylor-green ``kinetic_energy_decay`` and ``kinetic_energy_rel_error``
+(``scenes.taylor_green.outputs``); cylinder the drag and lift statistics, ``strouhal`` (the
+soft-argmax estimator of ``diagnostics.strouhal_number``, smooth in the lift signal) and
+``wake_length_over_d`` (smooth in the velocities while the crossing stays between the same
+two bins, NaN without one; ``scenes.cylinder.outputs``).
 """
 
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Callable
 
 import equinox as eqx
@@ -40,10 +39,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import diagnostics
+from jaxsph import scenes
 from jaxsph.integrate import rollout, rollout_checkpointed
 from jaxsph.scenes import ParameterError, Scene
-from jaxsph.scenes import cylinder as cylinder_scene
+from jaxsph.scenes.taylor_green import kinetic_energy
 from jaxsph.state import Params
 
 PARAMETERS = {
@@ -58,74 +57,7 @@ PARAMETERS = {
 CHECKPOINT_MODES = ("nested", "nested-lean", "step", "none")
 
 
-def _kinetic_energy(state) -> jax.Array:
-    speed2 = jnp.sum(state.velocity**2, axis=-1)
-    return 0.5 * jnp.sum(jnp.where(state.is_fluid, state.mass * speed2, 0.0))
-
-
-def _common_outputs(scene, initial, final, diags, params) -> dict:
-    return {"kinetic_energy": _kinetic_energy(final)}
-
-
-def _taylor_green_outputs(scene, initial, final, diags, params) -> dict:
-    decay = _kinetic_energy(final) / _kinetic_energy(initial)
-    exact = jnp.exp(-16.0 * math.pi**2 * params.viscosity * (final.time - initial.time))
-    return {
-        "kinetic_energy_decay": decay,
-        "kinetic_energy_rel_error": jnp.abs(decay - exact) / exact,
-    }
-
-
-def _cylinder_outputs(scene, initial, final, diags, params) -> dict:
-    history = {
-        "force_pressure_x": diags.force_pressure[:, 0],
-        "force_pressure_y": diags.force_pressure[:, 1],
-        "force_viscous_x": diags.force_viscous[:, 0],
-        "force_viscous_y": diags.force_viscous[:, 1],
-    }
-    values = scene.values
-    cd_p, cd_v, cl = cylinder_scene.force_coefficients(
-        history,
-        dt=float(scene.params.dt),
-        force_filter=values["force_filter"],
-        scale=cylinder_scene.FORCE_SCALE,
-    )
-    time = diags.time
-    span = float(scene.params.dt) * (scene.n_steps - 1)
-    window = min(values["average_window"], span)
-    cl_stats = diagnostics.signal_stats(time, cl, window=window)
-    return {
-        "cd_mean": diagnostics.signal_stats(time, cd_p + cd_v, window=window)["mean"],
-        "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
-        "cd_viscous_mean": diagnostics.signal_stats(time, cd_v, window=window)["mean"],
-        "cl_mean": cl_stats["mean"],
-        "cl_rms": cl_stats["rms"],
-        "strouhal": diagnostics.strouhal_number(time, cl, window=window),
-        "wake_length_over_d": cylinder_scene.wake_length(
-            time,
-            {"wake_volume_velocity": diags.wake_volume_velocity, "wake_volume": diags.wake_volume},
-            scene.config,
-            window,
-        ),
-    }
-
-
-_SCENE_OUTPUTS = {"taylor-green": _taylor_green_outputs, "cylinder": _cylinder_outputs}
-OUTPUTS = {
-    "taylor-green": ("kinetic_energy", "kinetic_energy_decay", "kinetic_energy_rel_error"),
-    "poiseuille": ("kinetic_energy",),
-    "lid-driven-cavity": ("kinetic_energy",),
-    "cylinder": (
-        "kinetic_energy",
-        "cd_mean",
-        "cd_pressure_mean",
-        "cd_viscous_mean",
-        "cl_mean",
-        "cl_rms",
-        "strouhal",
-        "wake_length_over_d",
-    ),
-}
+OUTPUTS = {name: ("kinetic_energy", *spec.output_names) for name, spec in scenes.SCENES.items()}
 
 
 def check_parameters(scene: Scene, names) -> None:
@@ -150,6 +82,7 @@ def check_parameters(scene: Scene, names) -> None:
 
 
 def check_output(scene: Scene, of: str) -> None:
+    """Raise ``ParameterError`` unless ``of`` is one of the outputs of ``scene`` (``OUTPUTS``)."""
     allowed = OUTPUTS.get(scene.name, ("kinetic_energy",))
     if of not in allowed:
         raise ParameterError(
@@ -197,7 +130,7 @@ def outputs_fn(
         check_output(scene, of)
     if checkpoint not in CHECKPOINT_MODES:
         raise ParameterError(f"checkpoint must be one of {', '.join(CHECKPOINT_MODES)}")
-    extra = _SCENE_OUTPUTS.get(scene.name)
+    extra = scenes.get(scene.name).outputs if scene.name in scenes.SCENES else None
 
     def f(theta: dict):
         params = apply(scene, theta)
@@ -206,9 +139,9 @@ def outputs_fn(
             final, diags, _ = rollout_checkpointed(*run, keep_solutions=checkpoint == "nested")
         else:
             final, diags, _ = rollout(*run, checkpoint=checkpoint == "step")
-        out = _common_outputs(scene, scene.state, final, diags, params)
+        out = {"kinetic_energy": kinetic_energy(final)}
         if extra is not None:
-            out.update(extra(scene, scene.state, final, diags, params))
+            out.update(extra(scene, scene.state, final, diags.series(), params))
         return {k: out[k] for k in names}, final.status
 
     return f

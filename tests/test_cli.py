@@ -112,6 +112,7 @@ def test_dt_at_the_limit_is_accepted(no_simulate, capsys, tmp_path):
     assert capsys.readouterr().err == ""
 
 
+@pytest.mark.integration
 def test_python_m_jaxsph_is_the_cli_with_its_exit_codes():
     proc = subprocess.run(
         [sys.executable, "-m", "jaxsph", "run", TGV, "--set", "nx=4"],
@@ -123,6 +124,7 @@ def test_python_m_jaxsph_is_the_cli_with_its_exit_codes():
     assert proc.stderr.strip().splitlines()[-1].startswith("jaxsph: error: parameter 'nx'")
 
 
+@pytest.mark.integration
 def test_a_closed_stdout_ends_the_command_quietly():
     """``jaxsph scenes | head``: the reader is gone before the listing is written."""
     proc = subprocess.Popen(
@@ -278,3 +280,37 @@ def test_cli_preset_reaches_the_summary(tmp_path, capsys):
     assert main(["run", TGV, *SMALL, "--preset", "fast", "--quiet", "--out", str(out)]) == 0
     params = json.loads((out / "summary.json").read_text())["params"]
     assert params["preset"] == "fast" and params["precision"] == "float32"
+
+
+def test_lift_prints_the_windows_and_writes_them(tmp_path):
+    """``jaxsph lift`` on a run folder with a synthetic history (a growing sine of frequency
+    0.2, a constant drag 1.5): one table row per window, the Stuart-Landau line, and
+    lift_windows.json with the run's own force_filter; bad input exits 2."""
+    time = np.arange(1, 2001) * 0.05
+    scale = scenes.cylinder.FORCE_SCALE
+    cl = 0.02 * np.exp(0.03 * time) * np.sin(2 * np.pi * 0.2 * time + 0.3)
+    zero = np.zeros_like(time)
+    history = {
+        "time": time,
+        "force_pressure_x": np.full_like(time, 1.5 * scale),
+        "force_viscous_x": zero,
+        "force_pressure_y": cl * scale,
+        "force_viscous_y": zero,
+    }
+    io.write_history(tmp_path / "history.h5", history)
+    (tmp_path / "summary.json").write_text(json.dumps({"params": {"force_filter": 0.5}}))
+    rc, out, err = _run(["lift", str(tmp_path), "--window", "25", "--landau", "0.03", "0.2"])
+    assert rc == 0, err
+    lines = out.splitlines()
+    assert lines[0].startswith("| t | Cl mean |") and len(lines) == 2 + 4 + 1
+    assert lines[2].startswith("| 0-25 |") and "| 1.500 |" in lines[2]
+    assert lines[-1].startswith("Stuart-Landau fit over t = ")
+    saved = json.loads((tmp_path / "lift_windows.json").read_text())
+    assert saved["force_filter"] == 0.5 and saved["window"] == 25.0
+    assert len(saved["windows"]) == 4 and saved["landau"]["a_lo"] == 0.03
+    assert saved["windows"][1]["growth_rate"] == pytest.approx(0.03, rel=0.01)
+    for argv in (["lift", str(tmp_path / "none")], ["lift", str(tmp_path), "--window", "0"]):
+        rc, out, err = _run(argv)
+        assert (
+            rc == EXIT_BAD_INPUT and err.startswith("jaxsph: error:") and len(err.splitlines()) == 1
+        )

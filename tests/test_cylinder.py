@@ -8,9 +8,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import driver, integrate, operators, scenes, shifting
-from jaxsph.boundaries import ChannelBuffers, Disk
-from jaxsph.integrate import buffer_transitions, buffer_velocity, rollout
+from jaxsph import (
+    boundaries,
+    diagnostics,
+    driver,
+    health,
+    integrate,
+    operators,
+    scenes,
+    shifting,
+)
+from jaxsph.boundaries import ChannelBuffers, Disk, buffer_transitions, buffer_velocity
+from jaxsph.integrate import rollout
 from jaxsph.neighbors import find_neighbors, sort_by_cell
 from jaxsph.state import Kind, Params, State, Status
 
@@ -175,7 +184,8 @@ def test_rotation_pulse_spins_the_wall_rigidly_and_lifts_the_cylinder_by_magnus(
     )
     pulse = kicked.config.rotation_pulse
     state = small_rollout[0]
-    u = integrate.pulse_velocity(kicked.config, state, jnp.asarray(1.0))
+    solids = boundaries.solid_geometry(kicked.config.solids, state.position)
+    u = boundaries.pulse_velocity(kicked.config, state, jnp.asarray(1.0), solids)
     rel = np.asarray(state.position) - np.asarray(pulse.center)
     r = np.linalg.norm(rel, axis=1)
     body = np.asarray(state.kind == Kind.WALL) & (r < pulse.radius)
@@ -184,7 +194,8 @@ def test_rotation_pulse_spins_the_wall_rigidly_and_lifts_the_cylinder_by_magnus(
     np.testing.assert_allclose(np.linalg.norm(u_body, axis=1), r[body] / pulse.radius, rtol=1e-12)
     assert np.array_equal(np.asarray(u)[~body], np.asarray(state.velocity)[~body])
     assert np.all(
-        np.asarray(integrate.pulse_velocity(kicked.config, state, jnp.asarray(1.6)))[body] == 0
+        np.asarray(boundaries.pulse_velocity(kicked.config, state, jnp.asarray(1.6), solids))[body]
+        == 0
     )
 
     n = round(1.5 / float(kicked.params.dt))
@@ -250,7 +261,7 @@ def test_channel_balance_integrates_the_momentum_flux_over_each_section(small):
             jnp.full_like(y, float(params.density)),
         ),
     )
-    flux_in, flux_out, momentum = integrate.channel_balance(config, state, params)
+    flux_in, flux_out, momentum = boundaries.channel_balance(config, state, params)
     h = SMALL["width"]
     rho = float(params.density)
     # exact integral; the lattice rows are the midpoint rule, exact up to rho e^2 dx^2 h / 12
@@ -294,7 +305,7 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
 
     def bits(x):
         zero = jnp.zeros((), x.dtype)
-        return int(integrate.health_bits(config, state, x, state.velocity, zero, zero))
+        return int(health.health_bits(config, state, x, state.velocity, zero, zero))
 
     def moved(i, to):
         return state.position.at[i].set(jnp.asarray(to, state.position.dtype))
@@ -309,7 +320,7 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
     assert bits(moved(fluid[0], shallow)) == 0
     deep = moved(fluid[0], centre + [disk.radius - 0.6 * config.dx, 0.0])
     assert bits(deep) == Status.OUT_OF_DOMAIN
-    message = driver.failure_message(
+    message = health.failure_message(
         config,
         stopped(deep),
         {"status": np.asarray([0, int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1, 0.2])},
@@ -320,7 +331,7 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
     # beyond the box on the bounded x axis
     past = moved(fluid[1], [config.upper[0] + config.dx, float(state.position[fluid[1], 1])])
     assert bits(past) == Status.OUT_OF_DOMAIN
-    message = driver.failure_message(
+    message = health.failure_message(
         config,
         stopped(past),
         {"status": np.asarray([int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1])},
@@ -364,8 +375,9 @@ def test_no_shift_carries_a_particle_across_a_surface(small):
         pairs = operators.pair_geometry(config, state.position, nbrs)
         rho = operators.summation_density(config, pairs, state.mass, state.active)
         volume, _ = integrate.particle_volume(config, state, rho, params)
+        solids = boundaries.solid_geometry(config.solids, state.position)
         x, _, _ = integrate.shift_particles(
-            config, state, pairs, params, volume, None, None, state.velocity, state.pressure
+            config, state, pairs, solids, params, volume, None, None, state.velocity, state.pressure
         )
         raw = shifting.shifting_displacement(
             pairs, fluid, jnp.asarray(1.0), params.dt, params.shift_coefficient, config.dx
@@ -383,3 +395,58 @@ def test_no_shift_carries_a_particle_across_a_surface(small):
     assert int(jnp.sum(crossed["raw"])) >= 10 and not bool(jnp.any(crossed["limited"]))
     kept = fluid & ~crossed["raw"]
     np.testing.assert_allclose(limited[kept], raw[kept], rtol=0, atol=1e-12 * config.dx)
+
+
+def _synthetic_history(cl, dt=0.05, cd=1.5):
+    """A cylinder run's force history with lift coefficient ``cl`` and a constant drag."""
+    time = np.arange(1, cl.size + 1) * dt
+    zero = np.zeros_like(time)
+    scale = scenes.cylinder.FORCE_SCALE
+    return {
+        "time": time,
+        "force_pressure_x": np.full_like(time, cd * scale),
+        "force_viscous_x": zero,
+        "force_pressure_y": cl * scale,
+        "force_viscous_y": zero,
+    }
+
+
+def test_lift_windows_recover_the_frequency_and_growth_rate_of_a_growing_sine():
+    """Cl = 0.02 e^{0.03 t} sin(2 pi 0.2 t + 0.3) over t = 0-100, windows of 20 D/U: in the
+    inner windows (away from the envelope's mirror image at the ends) St within 0.1 % and the
+    growth rate within 1 % (measured: 0.20004 and 0.0300); the drag mean is exact."""
+    time = np.arange(1, 2001) * 0.05
+    cl = 0.02 * np.exp(0.03 * time) * np.sin(2 * np.pi * 0.2 * time + 0.3)
+    rows = scenes.cylinder.lift_windows(_synthetic_history(cl), window=20.0)
+    edges = [(r["t_start"], r["t_end"]) for r in rows]
+    np.testing.assert_allclose(edges, [(0, 20), (20, 40), (40, 60), (60, 80), (80, 100)], atol=1e-9)
+    for r in rows:
+        assert r["samples"] == 400
+        assert r["cd_mean"] == pytest.approx(1.5, rel=1e-12)
+        assert r["strouhal"] == pytest.approx(0.2, rel=1e-3)
+    for r in rows[1:-1]:
+        assert r["growth_rate"] == pytest.approx(0.03, rel=0.01)
+    # amplitudes grow by e^{0.03 * 20} per window (the running mean scales all alike)
+    amplitudes = np.array([r["cl_amplitude"] for r in rows[1:-1]])
+    np.testing.assert_allclose(amplitudes[1:] / amplitudes[:-1], np.exp(0.6), rtol=0.02)
+    with pytest.raises(ValueError, match="window"):
+        scenes.cylinder.lift_windows(_synthetic_history(cl), window=0.0)
+
+
+def test_landau_fit_recovers_the_growth_rate_and_landau_constant():
+    """A(t) of dA/dt = sigma A - l A^3 (sigma 0.08, saturation 0.3) under a sine of frequency
+    0.2, unfiltered: the fit over 0.03 < A < 0.2 gives sigma within 3 % and l = sigma / 0.3^2
+    within 15 % (measured: 0.0792 and 0.973 against 0.889; the envelope's smoothing over
+    about 1 / (2 pi band f) biases l)."""
+    sigma, a_sat, a0 = 0.08, 0.3, 0.002
+    time = np.arange(1, 3001) * 0.05
+    amp = a_sat / np.sqrt(1 + (a_sat**2 / a0**2 - 1) * np.exp(-2 * sigma * time))
+    history = _synthetic_history(amp * np.sin(2 * np.pi * 0.2 * time + 0.3))
+    _, _, st, envelope = scenes.cylinder.lift_and_envelope(history, force_filter=0.0)
+    assert st == pytest.approx(0.2, rel=1e-4)
+    fit = diagnostics.landau_fit(history["time"], envelope, 0.03, 0.2)
+    assert fit["sigma"] == pytest.approx(sigma, rel=0.03)
+    assert fit["l"] == pytest.approx(sigma / a_sat**2, rel=0.15)
+    assert fit["t_start"] < fit["t_end"] < 70.0  # the growth phase, not the saturation
+    with pytest.raises(ValueError, match="fewer than 3 samples"):
+        diagnostics.landau_fit(history["time"], envelope, 0.5, 0.6)

@@ -70,12 +70,14 @@ def test_cylinder_gradients_match_finite_differences():
         assert entry["rel_diff"] < FD_TOLERANCE, name
 
 
+@pytest.mark.integration
 def test_cylinder_outputs_equal_the_summary_metrics():
-    """The differentiable outputs are the summary's numbers: the summary's formulas applied to
-    the same (unrelabelled) rollout. A ``jaxsph run`` relabels its slots between chunks, which
-    changes the pair sums' order and so the round-off-level cl_rms of this symmetric flow."""
+    """The traced outputs (``scenes.cylinder.outputs`` on the rollout's diagnostics) are the
+    summary's numbers (the same function on the host history) for the same (unrelabelled)
+    rollout. A ``jaxsph run`` relabels its slots between chunks, which changes the pair sums'
+    order and so the round-off-level cl_rms of this symmetric flow."""
     scene = scenes.build("cylinder", {**CYLINDER, "re": 30.0, "t_end": 3.0, "ramp_time": 1.0})
-    names = ("cd_mean", "cd_viscous_mean", "cl_rms", "wake_length_over_d")
+    names = ("cd_mean", "cd_viscous_mean", "cl_rms", "cl_amplitude", "wake_length_over_d")
     values, status = jax.jit(sensitivity.outputs_fn(scene, names, checkpoint="none"))(
         sensitivity.base_values(scene, ("re",))
     )
@@ -89,6 +91,21 @@ def test_cylinder_outputs_equal_the_summary_metrics():
         assert float(values[name]) == pytest.approx(float(metrics[name]), rel=1e-9, abs=1e-12), name
 
 
+def test_tgv_outputs_equal_the_summary_metrics(tgv):
+    """``kinetic_energy_rel_error`` of the traced outputs is the summary's."""
+    f = jax.jit(sensitivity.outputs_fn(tgv, ("kinetic_energy_rel_error",), checkpoint="none"))
+    values, status = f(sensitivity.base_values(tgv, ("re",)))
+    final, diags, _ = jax.jit(lambda s, p: rollout(tgv.config, s, p, tgv.n_steps))(
+        tgv.state, tgv.params
+    )
+    metrics = tgv.metrics(tgv.state, final, driver.history_dict(diags))
+    assert int(status) == 0
+    assert float(values["kinetic_energy_rel_error"]) == pytest.approx(
+        float(metrics["kinetic_energy_rel_error"]), rel=1e-9
+    )
+
+
+@pytest.mark.integration
 def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):
     f, grad = tgv_grad
     theta = sensitivity.base_values(tgv, ["re", "alpha"])
@@ -98,6 +115,7 @@ def test_reverse_mode_equals_forward_mode(tgv, tgv_grad):
         np.testing.assert_allclose(reverse[name], forward[name], rtol=1e-9)
 
 
+@pytest.mark.integration
 def test_lean_nested_checkpoints_give_the_same_gradient(tgv, tgv_grad):
     """Keeping the PPE solutions in the segments changes what is recomputed, not the result."""
     _, grad = tgv_grad
@@ -108,6 +126,7 @@ def test_lean_nested_checkpoints_give_the_same_gradient(tgv, tgv_grad):
         np.testing.assert_allclose(lean[name], value, rtol=1e-9)
 
 
+@pytest.mark.integration
 def test_vmap_of_grad_equals_a_loop_of_grad(tgv_grad):
     _, grad = tgv_grad
     batch = {"re": jnp.asarray([80.0, 120.0]), "alpha": jnp.asarray([0.05, 0.1])}
@@ -119,6 +138,7 @@ def test_vmap_of_grad_equals_a_loop_of_grad(tgv_grad):
     assert not np.isclose(batched["re"][0], batched["re"][1], rtol=1e-3)
 
 
+@pytest.mark.integration
 def test_checkpointed_rollout_equals_plain_rollout(tgv):
     n = tgv.n_steps
     plain, plain_diags, _ = rollout(tgv.config, tgv.state, tgv.params, n)
@@ -187,7 +207,7 @@ def test_calibration_recovers_the_reynolds_number_of_a_target_decay(caplog):
     line search: measured 5-6 iterations (Adam at a fixed rate oscillated about Re 80 and met
     the tolerance only when it happened to cross it: 34 or more than 50 iterations). Its
     iteration is compiled once (optax's weakly typed state compiled it three times). The scene
-    is notebook 04's at its tiny size, whose compiled programs the session's cache then holds."""
+    is notebook 04's at its tiny size, whose compiled programs the test run's cache then holds."""
     scene = scenes.build(
         "taylor-green", {"nx": 16, "t_end": 0.2, "cg_tol": 1e-12, "shifting_taper": True}
     )
@@ -205,6 +225,7 @@ def test_calibration_recovers_the_reynolds_number_of_a_target_decay(caplog):
     assert result["iterations"] <= 12
 
 
+@pytest.mark.integration
 def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps():
     """Xu shifting jumps when a neighbour enters the support, so a run's output is a
     piecewise-smooth function of the parameters: over 41 values of Re in [99, 101], a 23-step

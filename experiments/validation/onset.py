@@ -1,30 +1,30 @@
-"""The onset of shedding (issue #3, "transition"): kicked runs around the critical Re, the
-growth rate of their shedding mode, and Re_c.
+"""The onset of shedding: kicked runs around the critical Re, the growth rate of their
+shedding mode, and Re_c.
 
 Runs one vmapped sweep of kicked cylinder runs over Re (``jaxsph.sweep.sweep``; the kick, a
 rotation pulse of the body, starts the shedding mode at a finite amplitude instead of waiting
 for round-off to grow), or reads a finished ``jaxsph sweep cylinder`` folder (``--from-sweep``).
 For each member: the envelope A(t) of the lift at its shedding frequency
-(``diagnostics.lift_envelope``, as ``lift_windows.py`` computes it) and its growth rate
-d ln A / dt over the analysis window. With the Stuart-Landau amplitude equation,
-d ln A / dt = sigma - l A^2, the linear growth rate is sigma = d ln A / dt + l <A^2>, and Re_c
-is the zero of the straight line sigma(Re) (sigma is linear in Re - Re_c near the onset).
-l >= 0 (a supercritical Hopf bifurcation), so:
+(``scenes.cylinder.lift_and_envelope``, as ``jaxsph lift`` computes it) and its growth rate
+d ln A / dt over the analysis window (``diagnostics.envelope_growth``). With the Stuart-Landau
+amplitude equation, d ln A / dt = sigma - l A^2, the linear growth rate is
+sigma = d ln A / dt + l <A^2>, and Re_c is the zero of the straight line sigma(Re) (sigma is
+linear in Re - Re_c near the onset). l >= 0 (a supercritical Hopf bifurcation), so:
 
 - a member whose envelope grows (d ln A / dt > 0) is above Re_c, whatever l is;
 - l = 0 gives sigma = d ln A / dt, the lowest sigma, so its line's zero is an upper bound of Re_c;
-- l > 0 (``--landau-l``; 3.0-4.3 from the unkicked D/dx 10 runs of docs/cylinder.md, "Growth
-  rate of the shedding mode") gives the estimate, which depends on l less the smaller A is
+- l > 0 (``--landau-l``; 3.0-4.3 from the unkicked D/dx 10 runs of
+  docs/validation/cylinder.md) gives the estimate, which depends on l less the smaller A is
   (a weaker ``--kick``).
 
 Writes ``experiments/results/NAME.json`` (per member: Re, status, St, <A> and d ln A / dt over
 the window, sigma for each l; per l: the fit and Re_c) and ``NAME.png`` (A(t) per member,
 sigma against Re).
 
-    python experiments/onset.py --quick    # D/dx 6, 3 D + 8 D x 6 D, Re 30 40 50: minutes
-    python experiments/onset.py            # D/dx 10, 10 D + 12 D x 20 D, Re 44 48 52, kick 1
-    python experiments/onset.py --re 44 48 --kick 0.1 --t-end 60
-    python experiments/onset.py --from-sweep runs/onset --window 40 60
+    python experiments/validation/onset.py --quick  # D/dx 6, 3 D + 8 D x 6 D, Re 30 40 50
+    python experiments/validation/onset.py          # D/dx 10, 10 D + 12 D x 20 D, Re 44-52, kick 1
+    python experiments/validation/onset.py --re 44 48 --kick 0.1 --t-end 60
+    python experiments/validation/onset.py --from-sweep runs/onset --window 40 60
 """
 
 from __future__ import annotations
@@ -36,12 +36,13 @@ import pathlib
 import time
 
 import numpy as np
-from lift_windows import lift_and_envelope  # experiments/, the script's own folder
 
 from jaxsph import sweep
+from jaxsph.diagnostics import envelope_growth
 from jaxsph.io import read_history
+from jaxsph.scenes.cylinder import lift_and_envelope
 
-RESULTS = pathlib.Path(__file__).parent / "results"
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
 FULL = {"resolution": 10, "upstream": 10.0, "downstream": 12.0, "width": 20.0}
 QUICK = {"resolution": 6, "upstream": 3.0, "downstream": 8.0, "width": 6.0}
 
@@ -54,7 +55,7 @@ def growth(re: float, history: dict, window: tuple[float, float], landau_l: list
     sel = (t >= window[0]) & (t <= window[1])
     if sel.sum() < 3:
         raise SystemExit(f"--window {window[0]} {window[1]}: fewer than 3 samples in the run")
-    rate = float(np.polyfit(t[sel], np.log(envelope[sel]), 1)[0])
+    rate = envelope_growth(t[sel], envelope[sel])
     a2 = float(np.mean(envelope[sel] ** 2))
     return {
         "re": re,

@@ -16,18 +16,35 @@ import numpy as np
 from jaxsph.boundaries import BoxExterior
 from jaxsph.diagnostics import sph_interpolate
 from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
-from jaxsph.scenes._spec import (
+from jaxsph.scenes.spec import (
+    Parameter,
     Scene,
+    SceneSpec,
     checked_capacity,
     lattice,
     make_config,
+    numerics_parameters,
     scene_params,
     support_radius,
 )
 from jaxsph.state import Kind
 
 
+def parameters() -> tuple[Parameter, ...]:
+    """The scene's parameters: the shared numerical ones with this scene's defaults."""
+    return numerics_parameters(
+        nx=50,
+        nx_min=10,
+        re=100.0,
+        t_end=20.0,
+        shifting=True,
+        no_slip=True,
+        preconditioner="multigrid",
+    )
+
+
 def build(values: dict) -> Scene:
+    """The fluid square at rest inside one support of wall particles, the top ones moving."""
     nx, re = values["nx"], values["re"]
     dx = 1.0 / nx
     layers = wall_layers(support_radius(values, dx), dx)
@@ -87,3 +104,11 @@ def metrics(initial, final, history: dict, *, h, kernel) -> dict:
         out[f"ghia_{name}_rms"] = float(np.sqrt(np.mean((sim - value) ** 2)))
         out[f"ghia_{name}_max_abs"] = float(np.max(np.abs(sim - value)))
     return out
+
+
+SPEC = SceneSpec(
+    name="lid-driven-cavity",
+    doc="unit square cavity with a moving lid; Ghia et al. 1982 centreline data at Re 100",
+    parameters=parameters(),
+    build=build,
+)

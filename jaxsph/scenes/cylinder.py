@@ -10,15 +10,19 @@ free-slip walls, no-slip walls or periodic. ``kick`` turns the cylinder for ``ki
 after the inflow ramp (``boundaries.RotationPulse``), so that shedding starts at once instead of
 growing from round-off.
 
-Metrics: drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass filtered by a running
-mean of width ``force_filter``), their pressure and viscous parts, Strouhal number of the
-lift (``diagnostics.strouhal_number``), recirculation length L/D from the rear surface of the
-centreline velocity averaged over the window (steady runs; ``wake_length``), and
+Outputs (``outputs``, jax.numpy, differentiable; the same numbers in the summary's metrics and
+in ``jaxsph.sensitivity``): drag and lift coefficients (C = F / (rho U^2 D / 2), low-pass
+filtered by a running mean of width ``force_filter``) and their window statistics, the pressure
+and viscous parts of the drag, the Strouhal number of the lift
+(``diagnostics.strouhal_number``) and the recirculation length L/D from the rear surface of
+the centreline velocity averaged over the window (``wake_length``). Metrics (``metrics``) add,
+host-side, the regime (St only when shedding, L/D only when steady), ``blockage``,
 ``wake_void_fraction``: the fraction of probe points in the box [rear, rear + 3D] x
 [y_c - D, y_c + D] where the Shepard sum sum_j V_j W drops below 1/2, i.e. where the particles
 have separated and left a void (the seed's Fig. 1a failure); ``cd_channel_balance``: the drag
 implied by the channel's x-momentum balance between a section after the inflow and one before
-the outflow (``channel_balance_drag``), a check on ``cd_mean``.
+the outflow (``channel_balance_drag``), a check on ``cd_mean``. ``lift_windows`` gives the lift
+and drag per time window of a finished run and the growth of its shedding mode (``jaxsph lift``).
 """
 
 from __future__ import annotations
@@ -27,15 +31,19 @@ import functools
 import math
 import warnings
 
+import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import diagnostics
 from jaxsph.boundaries import ChannelBuffers, Disk, RotationPulse, SlabWalls
 from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
-from jaxsph.scenes._spec import (
+from jaxsph.scenes.spec import (
     Parameter,
+    ParameterError,
     Scene,
+    SceneSpec,
     checked_capacity,
     make_config,
     numerics_parameters,
@@ -53,9 +61,25 @@ REGIME_THRESHOLD = 0.08
 DIAMETER = 1.0
 FORCE_SCALE = 0.5 * 1.0 * 1.0**2 * DIAMETER  # rho U^2 D / 2 with rho = U = 1
 SPEED_FACTOR = 1.5  # U_ref = 1.5 U for the advective time-step limit (speed-up past the body)
+OUTPUTS = (
+    "cd_mean",
+    "cd_pressure_mean",
+    "cd_viscous_mean",
+    "cl_mean",
+    "cl_rms",
+    "cl_amplitude",
+    "strouhal",
+    "wake_length_over_d",
+)
+# The shared fast preset (float32, cfl 0.5, first-order shift transfer) stopped the cylinder at
+# D/dx 5 and 6; float32 alone finished every run (docs/performance.md, "The speed-accuracy
+# trade")
+PRESETS = {"fast": {"precision": "float32"}}
 
 
 def parameters() -> tuple[Parameter, ...]:
+    """The scene's parameters: the shared numerical ones (``resolution`` in place of ``nx``)
+    and the channel's geometry, inflow, averaging and kick."""
     shared = [
         p
         for p in numerics_parameters(
@@ -67,7 +91,7 @@ def parameters() -> tuple[Parameter, ...]:
             no_slip=True,
             preconditioner="multigrid",
             # the second-order transfer removes the shifting anti-diffusion that lengthened the
-            # steady wake at the default cfl (docs/cylinder.md, "Shifting to second order")
+            # steady wake at the default cfl (docs/validation/cylinder.md, "Tried and not kept")
             shifting_order=2,
         )
         if p.name != "nx"
@@ -124,6 +148,7 @@ def parameters() -> tuple[Parameter, ...]:
 
 
 def build(values: dict) -> Scene:
+    """The channel, the cylinder's wall particles, the buffers and the wake probe."""
     dx = 1.0 / values["resolution"]
     radius = 0.5 * DIAMETER
     cutoff = support_radius(values, dx)
@@ -228,13 +253,12 @@ def build(values: dict) -> Scene:
         values, config, viscosity=viscosity, u_ref=SPEED_FACTOR * peak, inflow_speed=1.0
     )
     geometry = {"center": center, "radius": radius, "length": length, "width": width}
-    score = functools.partial(metrics, geometry=geometry, config=config, values=values)
-    return Scene("cylinder", values, config, params, state, n_steps, limits, score, geometry)
+    scene = Scene("cylinder", values, config, params, state, n_steps, limits, None, geometry)
+    scene.metrics = functools.partial(metrics, scene=scene)
+    return scene
 
 
 def _param_error(name, allowed):
-    from jaxsph.scenes._spec import ParameterError
-
     return ParameterError(
         f"parameter '{name}' must satisfy {allowed} (cylinder inside the channel)"
     )
@@ -258,33 +282,43 @@ def force_coefficients(history: dict, *, dt: float, force_filter: float, scale: 
     return cd_p, cd_v, smooth(lift / scale)
 
 
-def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
-    """Force coefficients, Strouhal number, wake length and the wake-void number."""
+def averaging_window(average_window: float, dt: float, n_samples: int) -> float | None:
+    """The window of the outputs' time averages: the last ``average_window`` of a history of
+    ``n_samples`` samples ``dt`` apart, or None (every sample) if it is that long or longer."""
+    return average_window if average_window < dt * (n_samples - 1) else None
+
+
+def outputs(scene: Scene, initial, final, history: dict, params) -> dict[str, jax.Array]:
+    """The cylinder's outputs from a run's per-step history, as 0-d arrays.
+
+    ``cd_mean``, ``cd_pressure_mean``, ``cd_viscous_mean``, ``cl_mean``, ``cl_rms`` and
+    ``cl_amplitude`` are window statistics (``diagnostics.signal_stats``) of the filtered
+    force coefficients (``force_coefficients``), ``strouhal`` the Strouhal number of the
+    lift (``diagnostics.strouhal_number``, whatever its amplitude) and ``wake_length_over_d``
+    the zero crossing of the window-averaged centreline velocity (``wake_length``; NaN without
+    one). The window is the last ``average_window`` D/U (``averaging_window``).
+
+    Args:
+        scene: the built scene (its ``values`` and ``config``).
+        initial: the first state (not used; the outputs signature of every scene).
+        final: the last state (not used).
+        history: the per-step series, keyed as ``driver.history_dict`` names them (numpy
+            arrays of a finished run, or jax arrays inside a traced rollout).
+        params: the run's ``Params``; ``params.dt``, the history's sampling step, must be a
+            concrete number (it is not differentiated).
+
+    jax.numpy throughout: ``jaxsph.sensitivity`` differentiates these, and ``metrics`` reports
+    them.
+    """
+    values = scene.values
+    dt = float(params.dt)
     time = history["time"]
+    window = averaging_window(values["average_window"], dt, time.shape[0])
     cd_p, cd_v, cl = force_coefficients(
-        history,
-        dt=float(time[1] - time[0]) if len(time) > 1 else 1.0,
-        force_filter=values["force_filter"],
-        scale=FORCE_SCALE,
+        history, dt=dt, force_filter=values["force_filter"], scale=FORCE_SCALE
     )
-    window = min(values["average_window"], float(time[-1] - time[0]))
     cd = diagnostics.signal_stats(time, cd_p + cd_v, window=window)
     cl_stats = diagnostics.signal_stats(time, cl, window=window)
-    # the dominant frequency only where the lift fluctuates enough to shed (a flat lift has
-    # none); with D = U = 1, St T is the number of its periods in the window
-    strouhal = (
-        float(diagnostics.strouhal_number(time, cl, window=window))
-        if cl_stats["amplitude"] >= REGIME_THRESHOLD
-        else math.nan
-    )
-    periods = strouhal * window
-    regime = diagnostics.regime(cl_stats["amplitude"], periods, threshold=REGIME_THRESHOLD)
-    note = diagnostics.window_note(
-        cl_stats["amplitude"], periods, window, threshold=REGIME_THRESHOLD
-    )
-    if note is not None:
-        warnings.warn(note, diagnostics.MeasurementWarning, stacklevel=2)
-    length = float(wake_length(time, history, config, window))
     return {
         "cd_mean": cd["mean"],
         "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
@@ -292,40 +326,147 @@ def metrics(initial, final, history: dict, *, geometry, config, values) -> dict:
         "cl_mean": cl_stats["mean"],
         "cl_rms": cl_stats["rms"],
         "cl_amplitude": cl_stats["amplitude"],
-        "strouhal": strouhal if regime == "shedding" else None,
+        "strouhal": diagnostics.strouhal_number(time, cl, window=window),
+        "wake_length_over_d": wake_length(time, history, scene.config, window),
+    }
+
+
+def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
+    """The summary's metrics of a finished run: ``outputs`` and the regime, blockage, the
+    wake-void fraction, the channel-balance drag and the fluid particle counts.
+
+    The regime is "shedding" where the lift amplitude reaches ``REGIME_THRESHOLD`` and the
+    window holds a period of its frequency (``diagnostics.regime``); ``strouhal`` is reported
+    only then and ``wake_length_over_d`` only otherwise. The sampling step is that of the
+    history (a resumed run keeps its first time step).
+    """
+    time = np.asarray(history["time"])
+    params = scene.params
+    if len(time) > 1:
+        dt = jnp.asarray(time[1] - time[0], params.dt.dtype)
+        params = eqx.tree_at(lambda p: p.dt, params, dt)
+    out = {k: float(v) for k, v in outputs(scene, initial, final, history, params).items()}
+    window = averaging_window(scene.values["average_window"], float(params.dt), len(time))
+    span = float(time[-1] - time[0]) if window is None else window
+    # the dominant frequency only where the lift fluctuates enough to shed (a flat lift has
+    # none); with D = U = 1, St T is the number of its periods in the window
+    shedding_amplitude = out["cl_amplitude"] >= REGIME_THRESHOLD
+    periods = out["strouhal"] * span if shedding_amplitude else math.nan
+    regime = diagnostics.regime(out["cl_amplitude"], periods, threshold=REGIME_THRESHOLD)
+    note = diagnostics.window_note(out["cl_amplitude"], periods, span, threshold=REGIME_THRESHOLD)
+    if note is not None:
+        warnings.warn(note, diagnostics.MeasurementWarning, stacklevel=2)
+    length = out["wake_length_over_d"]
+    geometry = scene.geometry
+    return {
+        **{k: v for k, v in out.items() if k not in ("strouhal", "wake_length_over_d")},
+        "strouhal": out["strouhal"] if regime == "shedding" else None,
         "strouhal_periods": None if math.isnan(periods) else periods,
         "wake_length_over_d": None if regime == "shedding" or math.isnan(length) else length,
         "regime": regime,
         "blockage": 2 * geometry["radius"] / geometry["width"],
-        "wake_void_fraction": wake_void_fraction(final, geometry, config),
-        "cd_channel_balance": channel_balance_drag(time, history, window, values),
+        "wake_void_fraction": wake_void_fraction(final, geometry, scene.config),
+        "cd_channel_balance": channel_balance_drag(time, history, window, scene.values),
         "fluid_particles_min": int(np.min(history["n_fluid"])),
         "fluid_particles_max": int(np.max(history["n_fluid"])),
         "fluid_particles_initial": int(np.sum(np.asarray(initial.kind) == Kind.FLUID)),
     }
 
 
-def channel_balance_drag(time, history: dict, window: float, values: dict) -> float | None:
+def channel_balance_drag(time, history: dict, window: float | None, values: dict) -> float | None:
     """Cd implied by the channel's x-momentum balance over the averaging window.
 
     ``(<J_1 - J_2> - (M_end - M_start) / T) / (rho U^2 D / 2)`` from the per-step terms of
-    ``integrate.channel_balance``: what the channel loses between a section after the inflow
+    ``boundaries.channel_balance``: what the channel loses between a section after the inflow
     and one before the outflow. It should equal ``cd_mean``; the difference measures how well
     the scheme conserves momentum and how good the momentum-exchange force is. The bulk
     pressure swings as lattice columns cross the buffer edges (std of J_1 ~ 1.3 rho U^2 D at
-    Re 40, D/dx 10), so the window mean needs many samples. None with no-slip sides (their
-    shear is not in the balance).
+    Re 40, D/dx 10), so the window mean needs many samples. ``window`` None: the whole
+    history. None with no-slip sides (their shear is not in the balance).
     """
     if values["sides"] == "no_slip" or len(time) < 2:
         return None
     flux = history["channel_flux_in"] - history["channel_flux_out"]
-    inside = time >= time[-1] - window
+    inside = time >= (time[0] if window is None else time[-1] - window)
     t, momentum = time[inside], history["channel_momentum"][inside]
     span = float(t[-1] - t[0])
     if span <= 0:
         return None
     mean_flux = float(diagnostics.signal_stats(time, flux, window=window)["mean"])
     return (mean_flux - float(momentum[-1] - momentum[0]) / span) / FORCE_SCALE
+
+
+def lift_and_envelope(history: dict, force_filter: float = 1.0):
+    """Filtered Cl and Cd of a run's ``history`` (as ``outputs`` filters them), the Strouhal
+    number of the record's second half and the lift's envelope A(t) at that frequency.
+
+    Returns:
+        ``(cl, cd, strouhal, envelope)``: numpy series over the history's samples and a float.
+        St is taken from the second half, the saturated shedding of a run long enough to show
+        its growth; the envelope is ``diagnostics.lift_envelope`` at it.
+    """
+    t = np.asarray(history["time"])
+    cd_p, cd_v, cl = force_coefficients(
+        history, dt=float(t[1] - t[0]), force_filter=force_filter, scale=FORCE_SCALE
+    )
+    cl = np.asarray(cl)
+    half = t > 0.5 * (t[0] + t[-1])
+    st = float(diagnostics.strouhal_number(t[half], cl[half]))
+    return cl, np.asarray(cd_p + cd_v), st, np.asarray(diagnostics.lift_envelope(t, cl, st))
+
+
+def lift_windows(history: dict, *, window: float, force_filter: float = 1.0) -> list[dict]:
+    """Lift and drag per time window of a finished run: is the shedding saturated, is a weak
+    oscillation growing or decaying?
+
+    The record is cut into windows of length ``window`` [D/U] counted back from its end (the
+    first one may be shorter). The forces are filtered as the run's metrics filter them
+    (``force_filter``, the scene parameter of that name). Per window, from its samples: the
+    mean, amplitude (max - min) / 2 and rms (population) of Cl, the Strouhal number of its
+    lift (``diagnostics.strouhal_number``: does St drift while the amplitude grows?), the
+    mean Cd, and the mean envelope A and growth rate d ln A / dt
+    (``diagnostics.envelope_growth``) of the shedding mode (``lift_and_envelope``). Plain
+    sample means, not trapezoidal ones; the growth rate is unreliable in the first and last
+    window, where the envelope's mirror image joins.
+
+    Returns:
+        One dict per window, earliest first: ``t_start``, ``t_end``, ``samples``, ``cl_mean``,
+        ``cl_amplitude``, ``cl_rms``, ``strouhal``, ``cd_mean``, ``envelope_mean``,
+        ``growth_rate`` (St and the growth rate None for fewer than 3 samples).
+
+    Raises:
+        ValueError: ``window`` is not positive, or the history has fewer than 4 samples.
+    """
+    if not window > 0:
+        raise ValueError(f"window must be positive, got {window}")
+    t = np.asarray(history["time"], np.float64)
+    if t.size < 4:
+        raise ValueError(f"the history has {t.size} samples; lift windows need 4 or more")
+    cl, cd, _, envelope = lift_and_envelope(history, force_filter)
+    n = int(np.ceil((t[-1] - t[0]) / window - 1e-9))
+    edges = np.maximum(t[-1] - window * np.arange(n, -1, -1), t[0] - (t[1] - t[0]))
+    rows = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        sel = (t > lo) & (t <= hi)
+        c = cl[sel]
+        enough = sel.sum() >= 3
+        rows.append(
+            {
+                "t_start": float(lo),
+                "t_end": float(hi),
+                "samples": int(sel.sum()),
+                "cl_mean": float(c.mean()),
+                "cl_amplitude": float((c.max() - c.min()) / 2),
+                "cl_rms": float(c.std()),
+                "strouhal": float(diagnostics.strouhal_number(t[sel], c)) if enough else None,
+                "cd_mean": float(cd[sel].mean()),
+                "envelope_mean": float(envelope[sel].mean()),
+                "growth_rate": diagnostics.envelope_growth(t[sel], envelope[sel])
+                if enough
+                else None,
+            }
+        )
+    return rows
 
 
 def _fluid(state):
@@ -361,3 +502,14 @@ def wake_void_fraction(state, geometry, config) -> float:
     x, u, volume = _fluid(state)
     _, shepard = diagnostics.sph_interpolate(x, u, volume, probes, h=config.h, kernel=config.kernel)
     return float(np.mean(shepard < VOID_SHEPARD))
+
+
+SPEC = SceneSpec(
+    name="cylinder",
+    doc="flow past a cylinder in a channel with inflow/outflow buffers (the seed paper)",
+    parameters=parameters(),
+    build=build,
+    presets=PRESETS,
+    outputs=outputs,
+    output_names=OUTPUTS,
+)

@@ -15,18 +15,28 @@ import numpy as np
 from jaxsph import analytic
 from jaxsph.boundaries import SlabWalls
 from jaxsph.scenes._build import initial_state, lattice_mass, wall_layers
-from jaxsph.scenes._spec import (
+from jaxsph.scenes.spec import (
+    Parameter,
     Scene,
+    SceneSpec,
     checked_capacity,
     lattice,
     make_config,
+    numerics_parameters,
     scene_params,
     support_radius,
 )
 from jaxsph.state import Kind
 
 
+def parameters() -> tuple[Parameter, ...]:
+    """The scene's parameters: the shared numerical ones with this scene's defaults (``nx``:
+    particles across the channel)."""
+    return numerics_parameters(nx=20, nx_min=6, re=10.0, t_end=10.0, shifting=False, no_slip=True)
+
+
 def build(values: dict) -> Scene:
+    """The periodic channel at rest: nx rows of fluid between two walls, body force 8 nu."""
     ny, re = values["nx"], values["re"]
     dx = 1.0 / ny
     cutoff = support_radius(values, dx)
@@ -80,3 +90,11 @@ def metrics(initial, final, history: dict, *, viscosity: float, force: float) ->
         "v_linf_over_umax": float(np.max(np.abs(u[:, 1])) / u_max),
         "centreline_u_over_umax": float(np.max(u[:, 0]) / u_max),
     }
+
+
+SPEC = SceneSpec(
+    name="poiseuille",
+    doc="body-force-driven channel between no-slip walls, from rest; series solution",
+    parameters=parameters(),
+    build=build,
+)

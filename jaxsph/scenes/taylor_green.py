@@ -1,24 +1,51 @@
-"""Taylor-Green vortex in the unit periodic box (U = 1, Re = U L / nu)."""
+"""Taylor-Green vortex in the unit periodic box (U = 1, Re = U L / nu).
+
+Metrics (``metrics``): errors of the final state against the analytic decay. Differentiable
+outputs (``outputs``, for ``jaxsph.sensitivity``): ``kinetic_energy_decay`` and
+``kinetic_energy_rel_error``.
+"""
 
 from __future__ import annotations
 
 import functools
+import math
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxsph import analytic
 from jaxsph.scenes._build import initial_state, lattice_mass
-from jaxsph.scenes._spec import (
+from jaxsph.scenes.spec import (
+    Parameter,
     Scene,
+    SceneSpec,
     checked_capacity,
     lattice,
     make_config,
+    numerics_parameters,
     scene_params,
 )
 from jaxsph.state import Kind
 
+OUTPUTS = ("kinetic_energy_decay", "kinetic_energy_rel_error")
+
+
+def parameters() -> tuple[Parameter, ...]:
+    """The scene's parameters: the shared numerical ones with this scene's defaults."""
+    return numerics_parameters(
+        nx=50,
+        nx_min=8,
+        re=100.0,
+        t_end=1.0,
+        shifting=True,
+        no_slip=False,
+        preconditioner="auto",
+    )
+
 
 def build(values: dict) -> Scene:
+    """The vortex on an nx x nx lattice with the analytic velocity and pressure at t = 0."""
     nx, re = values["nx"], values["re"]
     dx = 1.0 / nx
     position = lattice(nx, nx, dx)
@@ -41,20 +68,40 @@ def build(values: dict) -> Scene:
         mass=lattice_mass(config, 1.0),
     )
     params, n_steps, limits = scene_params(values, config, viscosity=viscosity, u_ref=1.0)
-    score = functools.partial(metrics, re=re)
-    return Scene("taylor-green", values, config, params, state, n_steps, limits, score)
+    scene = Scene("taylor-green", values, config, params, state, n_steps, limits, None)
+    scene.metrics = functools.partial(metrics, scene=scene)
+    return scene
 
 
-def metrics(initial, final, history: dict, *, re: float) -> dict:
+def outputs(scene, initial, final, history: dict, params) -> dict[str, jax.Array]:
+    """The differentiable outputs: ``kinetic_energy_decay`` KE(t) / KE(0) and
+    ``kinetic_energy_rel_error`` (``kinetic_energy_error``, unsigned), as 0-d arrays.
+
+    jax.numpy throughout, differentiable with respect to the states and ``params.viscosity``:
+    the analytic decay is that of the scene's Re scaled by the viscosity ``params`` gives it,
+    Re = Re_scene nu_scene / nu (the scene's own Re, exactly, for its own ``params``).
+    ``history`` is not used.
+    """
+    f64 = jnp.float64
+    nu_ratio = jnp.asarray(scene.params.viscosity, f64) / jnp.asarray(params.viscosity, f64)
+    re = scene.values["re"] * nu_ratio
+    return {
+        "kinetic_energy_decay": kinetic_energy(final) / kinetic_energy(initial),
+        "kinetic_energy_rel_error": jnp.abs(kinetic_energy_error(initial, final, re)),
+    }
+
+
+def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     """Errors against the analytic solution at the final time (fluid particles only).
 
     ``u_max_rel_error`` compares max|u| with its initial value times the analytic decay
     e^{bt} (the initial value, not U: on a lattice of nx points the largest sampled speed is
     U cos(pi / nx), a sampling offset of 2 % at nx = 16 that is not a simulation error);
-    ``kinetic_energy_rel_error`` likewise compares the kinetic energy with its initial value
-    times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 / |u_exact(x)|_2 at the
-    particle positions.
+    ``kinetic_energy_rel_error`` (from ``outputs``) compares the kinetic energy with its
+    initial value times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 /
+    |u_exact(x)|_2 at the particle positions.
     """
+    re = scene.values["re"]
     fluid = np.asarray(final.kind) == Kind.FLUID
     x = np.asarray(final.position)[fluid].astype(np.float64)
     u = np.asarray(final.velocity)[fluid].astype(np.float64)
@@ -65,24 +112,43 @@ def metrics(initial, final, history: dict, *, re: float) -> dict:
     return {
         "u_max_rel_error": abs(speed.max() - u_max_exact) / u_max_exact,
         "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / np.sum(exact**2))),
-        "kinetic_energy_rel_error": abs(kinetic_energy_error(initial, final, re)),
+        "kinetic_energy_rel_error": outputs(scene, initial, final, history, scene.params)[
+            "kinetic_energy_rel_error"
+        ],
     }
 
 
-def kinetic_energy_error(initial, final, re: float) -> float:
+def kinetic_energy_error(initial, final, re) -> jax.Array:
     """Signed relative error of the final kinetic energy against its initial value times the
-    analytic decay e^{2bt} (positive: the vortex decays too slowly)."""
-    ke_exact = kinetic_energy(initial) * analytic.taylor_green_decay(float(final.time), re) ** 2
+    analytic decay e^{2bt}, b = -8 pi^2 / Re (positive: the vortex decays too slowly).
+
+    A 0-d array (jax.numpy: differentiable in the states and in ``re``)."""
+    elapsed = jnp.asarray(final.time, jnp.float64) - jnp.asarray(initial.time, jnp.float64)
+    ke_exact = kinetic_energy(initial) * jnp.exp(-16.0 * math.pi**2 * elapsed / re)
     return (kinetic_energy(final) - ke_exact) / ke_exact
 
 
-def kinetic_energy(state) -> float:
-    fluid = np.asarray(state.kind) == Kind.FLUID
-    m = np.asarray(state.mass, dtype=np.float64)[fluid]
-    u = np.asarray(state.velocity, dtype=np.float64)[fluid]
-    return float(0.5 * np.sum(m * np.sum(u**2, axis=1)))
+def kinetic_energy(state) -> jax.Array:
+    """Kinetic energy of the fluid, sum_i m_i |u_i|^2 / 2, as a float64 0-d array.
+
+    jax.numpy, differentiable with respect to the state (float32 states are summed in float64).
+    """
+    u = jnp.asarray(state.velocity, jnp.float64)
+    m = jnp.asarray(state.mass, jnp.float64)
+    return 0.5 * jnp.sum(jnp.where(state.kind == Kind.FLUID, m * jnp.sum(u**2, axis=1), 0.0))
 
 
 def initial_max_speed(state) -> float:
+    """Largest fluid speed max_i |u_i| of ``state`` (host-side float)."""
     fluid = np.asarray(state.kind) == Kind.FLUID
     return float(np.max(np.linalg.norm(np.asarray(state.velocity, np.float64)[fluid], axis=1)))
+
+
+SPEC = SceneSpec(
+    name="taylor-green",
+    doc="Taylor-Green vortex in the unit periodic box (U = 1); analytic decay",
+    parameters=parameters(),
+    build=build,
+    outputs=outputs,
+    output_names=OUTPUTS,
+)

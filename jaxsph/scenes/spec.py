@@ -28,19 +28,18 @@ from jaxsph.state import (
 
 VISCOUS_DT_FACTOR = 0.125  # dt <= 0.125 h^2 / nu (Morris et al. 1997, Eq. 34)
 CFL_MAX = 1.0  # dt <= h / U_ref is the hard advective limit accepted for an explicit dt
-# preconditioner "auto": the multigrid V-cycle from this many particle slots, Jacobi below. Whole
-# TGV runs to t = 1 (jaxsph run taylor-green --set preconditioner=P, docs/speed.md): multigrid /
-# Jacobi 1.03-1.05x at nx 50 (2,500), 0.87-0.93x at nx 70 (4,900), 0.72x at nx 100
+# preconditioner "auto": the multigrid V-cycle from this many particle slots, Jacobi below, where
+# whole TGV runs are faster with it (docs/performance.md, "The pressure solve")
 AUTO_MULTIGRID_SLOTS = 4_000
 PRECONDITIONER_CHOICES = ("auto", *PRECONDITIONERS)
 
 
-# Numerical presets along the measured speed-accuracy trade (experiments/pareto.py;
-# docs/speed.md, "The trade"): values applied over the defaults, before the user's own overrides.
-# They set numerics only; the resolution (nx, resolution) stays the user's choice.
+# Numerical presets along the measured speed-accuracy trade (experiments/benchmarks/pareto.py;
+# docs/performance.md, "The speed-accuracy trade"): values applied over the defaults, before the
+# user's own overrides. They set numerics only; the resolution (nx, resolution) stays the user's.
 PRESETS: dict[str, dict[str, Any]] = {
     # fast: at cfl 0.5 the second-order shift transfer over-damps the Taylor-Green vortex
-    # (docs/cylinder.md, "Shifting to second order"), so the fast preset keeps the first order
+    # (docs/validation/cylinder.md), so the fast preset keeps the first order
     "fast": {"precision": "float32", "cfl": 0.5, "shifting_order": 1},
     "balanced": {},
     "accurate": {"cfl": 0.125, "cg_tol": 1e-10},
@@ -66,6 +65,7 @@ class Parameter:
 
     @property
     def allowed(self) -> str:
+        """The allowed values in words, as error messages and ``jaxsph scenes`` show them."""
         if self.choices is not None:
             return "one of " + ", ".join(str(c) for c in self.choices)
         if self.type is bool:
@@ -250,7 +250,8 @@ class Scene:
         config, params, state: static configuration, differentiable parameters, initial state.
         n_steps: number of steps to reach ``values['t_end']``.
         dt_limits: the advective and viscous time-step limits that set dt.
-        metrics: ``metrics(initial, final, history) -> dict``, the headline numbers.
+        metrics: ``metrics(initial, final, history) -> dict``, the headline numbers
+            (``history``: the per-step series of ``driver.history_dict``).
         geometry: scene-specific geometry for post-processing and plots (cylinder: centre,
             radius, channel length and width).
     """
@@ -269,13 +270,21 @@ class Scene:
 @dataclasses.dataclass(frozen=True)
 class SceneSpec:
     """A scene: its parameters and builder. ``presets`` replaces entries of ``PRESETS`` where
-    the scene's own measured trade put them elsewhere (the cylinder's ``fast``)."""
+    the scene's own measured trade put them elsewhere (the cylinder's ``fast``).
+
+    ``outputs`` (optional) is the scene's differentiable outputs function,
+    ``outputs(scene, initial, final, history, params) -> {name: 0-d array}`` in jax.numpy,
+    with the names ``output_names``; ``jaxsph.sensitivity`` differentiates it, and the scene's
+    metrics report the same numbers.
+    """
 
     name: str
     doc: str
     parameters: tuple[Parameter, ...]
     build: Callable[[dict], Scene]
     presets: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    outputs: Callable[..., dict] | None = None
+    output_names: tuple[str, ...] = ()
 
     def __post_init__(self):
         unknown = set(self.presets) - set(PRESETS)
@@ -361,6 +370,7 @@ def scene_params(
 
 
 def checked_capacity(values: dict, n_particles: int) -> int:
+    """The particle slots: ``values['capacity']``, or ``n_particles`` for 0 (automatic)."""
     cap = values["capacity"]
     if cap == 0:
         return n_particles
@@ -381,11 +391,9 @@ def auto_max_neighbors(support_over_dx: float) -> int:
     """Neighbour slots: 1.3x the pi (support/dx)^2 particles of a full support disc, rounded
     up to a multiple of 4 (28 for Wendland C2 at h/dx 1.3, 64 for the quintic spline).
 
-    At h/dx 1.3 a lattice particle has 20 neighbours; the most seen in runs is 25 (TGV nx 200
-    to t = 1, the D/dx 20 cylinder). Tight paid when this was chosen, every [N, K] array
-    shrinking with K (TGV N = 40,000: 131, 107, 83 ms per step at K = 32, 28, 24); the
-    twenty-third session's step took 98, 86 and 86 ms (one interleaved run), so nothing
-    tighter. Where a run needs more, the driver raises it (``driver.raised_capacities``)."""
+    At h/dx 1.3 a lattice particle has 20 neighbours and the most seen in runs is 25; fewer
+    slots than 28 gain nothing measurable (docs/performance.md, "Tried and not kept"). Where a
+    run needs more, the driver raises it (``health.raised_capacities``)."""
     return 4 * math.ceil(1.3 * math.pi * support_over_dx**2 / 4 - 1e-9)
 
 
@@ -433,7 +441,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
 def resolve_preconditioner(choice: str, capacity: int) -> str:
     """The PPE preconditioner of ``Config``: ``choice``, or for "auto" multigrid from
     ``AUTO_MULTIGRID_SLOTS`` particle slots on (Jacobi-CG's iterations grow as the lattice
-    disorders, the V-cycle's hardly: docs/speed.md) and Jacobi below."""
+    disorders, the V-cycle's hardly: docs/performance.md) and Jacobi below."""
     if choice != "auto":
         return choice
     return "multigrid" if capacity >= AUTO_MULTIGRID_SLOTS else "jacobi"
