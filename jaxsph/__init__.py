@@ -15,10 +15,10 @@ float32 runs stay float32.
 
 import os
 
-# XLA:CPU's YNNPACK fusions slow the masked pair sums and the CG matvec of this code 2-5x
-# (measured with experiments/bench_step.py: PPE 9.9 -> 1.9 ms at N = 2,500, 278 -> 67 ms at
-# N = 40,000). Turn them off unless the user set the flag; this only takes effect if no JAX
-# computation ran before jaxsph was imported. JAXSPH_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS alone.
+# XLA:CPU's YNNPACK fusions make this code's masked pair sums and CG matvec slower (the PPE
+# about 4x at N = 40,000; docs/design.md, "Memory layout and XLA"). Turn them off unless the
+# user set the flag; this only takes effect if no JAX computation ran before jaxsph was
+# imported. JAXSPH_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS alone.
 _YNN_OFF = "--xla_cpu_experimental_ynn_fusion_type="
 if not os.environ.get("JAXSPH_KEEP_XLA_FLAGS") and "ynn_fusion_type" not in os.environ.get(
     "XLA_FLAGS", ""

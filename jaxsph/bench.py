@@ -3,16 +3,15 @@
 ``bench_case(scene, n, precision)`` builds the scene at about ``n`` particles (taylor-green:
 nx = sqrt(n); cylinder: the resolution that gives about n) and runs ``warm_steps`` (default
 100) steps first, so that the state is mid-run: a warm-started CG on a disordered lattice.
-(Jacobi-CG's iterations grow with the disorder: TGV at N = 40,000 with Jacobi cost 123 ms
-per step over steps 10-19 and 218 over steps 100-109, docs/speed.md; a bench of the first
-steps understates what a run costs.) Then:
+(Jacobi-CG's iterations grow with the disorder, so a bench of the first steps understates
+what a run costs; docs/performance.md, "The pressure solve: Jacobi or multigrid".) Then:
 
 * ``step_ms``: the whole step, a 10-step rollout / 10, median of ``repeats`` calls (what a run
   costs at that state; compile time excluded, reported apart);
 * ``steal_percent``: the share of the machine's CPU time that a virtual machine's host took
-  ("steal" in Linux's ``/proc/stat``; None elsewhere) while ``step_ms`` was timed. On the
-  2-core development VM the step's medians swung by 25 % with it (docs/speed.md): a bench
-  with steal above a few per cent measured the host, not the code;
+  ("steal" in Linux's ``/proc/stat``; None elsewhere) while ``step_ms`` was timed. On a
+  shared virtual machine the step's medians move with it (docs/performance.md, "How it is
+  measured"): a bench with steal above a few per cent measured the host, not the code;
 * the split of that fused step by phase, from a ``jax.profiler`` trace (``phase_times``):
   ``neighbors_ms`` (cell list, neighbour array), ``shifting_ms`` (when the scene shifts),
   ``ppe_ms`` (the step's CG solve, its preconditioner included), ``boundaries_ms`` (buffers,
@@ -22,9 +21,10 @@ steps understates what a run costs.) Then:
   thunks overlap);
 * ``ppe_cold_ms``: the step's PPE alone from a zero start (divergence of u as the source);
 * ``cg_residual``: the largest true relative residual of the timed steps;
-* ``kernel_times``: single kernel sums, each jitted on its own on the same state, against the
-  hand-written C figures of issue #5 (``C_REFERENCE_MS``: fixed numbers, so the ratios drift
-  with the machine; ``experiments/c_ratios.py`` times a C reference beside them instead).
+* ``kernel_times``: single kernel sums, each jitted on its own on the same state, against
+  fixed C figures measured once on a 2-core machine of this kind (``C_REFERENCE_MS``: fixed
+  numbers, so the ratios vary with the machine's speed; ``experiments/benchmarks/c_ratios.py``
+  times a C reference beside them instead).
 
 Also XLA's memory estimate of the compiled rollout and its compile time. Benchmarks are never
 timed tests; the CLI is ``jaxsph bench``.
@@ -62,8 +62,9 @@ SCENES = ("taylor-green", "cylinder")
 # the jax.named_scope of the step's phases (neighbors.find_neighbors, integrate.shift_particles,
 # pressure.solve_pressure, the boundary and diagnostic functions); the rest is "operators"
 PHASES = ("neighbours", "shifting", "ppe", "boundaries", "diagnostics")
-# hand-written serial C cell-list code, float64, N = 40,000, about 21 neighbours, 1 core of
-# this kind of 2-core machine (issue #5; the neighbour list measured 2.6-3.6 ms: the midpoint)
+# fixed C figures measured once on a 2-core machine of this kind: hand-written serial C
+# cell-list code, float64, N = 40,000, about 21 neighbours, 1 core (the neighbour list
+# measured 2.6-3.6 ms: the midpoint)
 C_REFERENCE_MS = {
     "neighbor_list_ms": 3.1,
     "density_sum_ms": 1.6,
@@ -348,6 +349,8 @@ KERNEL_COLUMNS = (
 
 
 def markdown_table(rows: list[dict], columns=COLUMNS) -> str:
+    """A Markdown table of ``rows``: one column per ``(key, title, format)`` of ``columns``
+    (``cell`` formats each entry)."""
     head = "| " + " | ".join(title for _, title, _ in columns) + " |"
     rule = "|" + "---|" * len(columns)
     lines = [head, rule]

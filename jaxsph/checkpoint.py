@@ -195,8 +195,9 @@ def find_checkpoint(
 
     Args:
         directory: the run's ``checkpoints`` folder.
-        scene, params: name and resolved parameters (``Scene.values``) of the run to continue
-            (its ``t_end`` may differ: a later one extends the checkpoint's run).
+        scene: name of the scene of the run to continue.
+        params: resolved parameters (``Scene.values``) of the run to continue (its ``t_end``
+            may differ: a later one extends the checkpoint's run).
         defaults: the scene's parameter defaults. A parameter the checkpoint does not record
             (one added to the scene after it was written) matches at its default value.
 

@@ -33,30 +33,24 @@ from jaxsph.neighbors import materialize
 # Jacobi damping. Every level's operator is a weighted graph Laplacian (the Galerkin products of
 # one stay one), so the eigenvalues of D^-1 A lie in [0, 2] and omega * max eig <= 1.8 < 2: the
 # smoother contracts in the energy norm and the V(1,1) cycle stays SPD. As a preconditioner
-# (not a solver) a larger omega than the smoothing-optimal 2/3 pays: PCG iterations to 1e-8 on
-# developed states (100 steps in), omega 2/3 / 0.75 / 0.85 / 0.9 with the scale below 1.7:
-# TGV N = 40,000 21 / 18 / 17 / 15, the cylinder's 10 D + 12 D x 20 D channel (46,956)
-# 23 / 21 / 19 / 18; with the earlier (2/3, 1.5) 23 and 24.
+# (not a solver) a larger omega than the smoothing-optimal 2/3 pays: with CORRECTION_SCALE it
+# cuts the PCG iterations to 1e-8 on a developed TGV state at N = 40,000 from 23 to 15
+# (docs/performance.md, "The pressure solve: Jacobi or multigrid").
 OMEGA = 0.9
 # Coarsening stops at or below this many cells (dense Cholesky there). Below 128 rows,
 # OpenBLAS's dpotrf/spotrf (which jaxlib's CPU Cholesky calls, through scipy) factor on one
 # thread on any core count (interface/lapack/potrf.c: threads = min(cores, n / 64) in double);
-# from 128 rows on it starts a second thread that competes with XLA's own, and the
-# factorization that should take 0.1 ms took 1-250 ms: the default cylinder's first 231 steps
-# (coarsest 130 cells) ran 92.6 ms per step with 256 here against 68.5 ms with 127 alone on 2
-# cores, about 2x faster with other runs sharing the cores (the whole run: 196 -> 182 s alone).
+# from 128 rows on a second thread competes with XLA's own and slows the factorization by
+# orders of magnitude (docs/performance.md, "The pressure solve: Jacobi or multigrid").
 COARSEST_CELLS = 127
 # Over-correction of every coarse-grid correction, x += CORRECTION_SCALE P e. Piecewise-constant
 # aggregation makes P^T A P about twice too stiff for smooth errors, so the plain (scale 1)
 # correction falls short (Braess 1995 over-corrects; smoothed aggregation, Vanek, Mandel &
 # Brezina 1996, smooths P instead). With an exact coarse solve, I - s Pi (Pi the A-orthogonal
 # projection onto the coarse space) contracts in the energy norm for 0 < s < 2, so the
-# two-level cycle stays SPD; the nested cycle is checked by the tests. Cold-start iterations
-# to 1e-8 on the jittered test problems, scale 1.0 / 1.3 / 1.5 / 1.7 / 2.0: about
-# 33 / 27 / 25 / 25 / 26 in the cylinder channel; cavity 25 -> 21, periodic 23 -> 20 (1.0 ->
-# 1.5). The default cylinder's first 139 steps: 36.9 -> 23.3 matvecs per step. With OMEGA 0.9
-# on the developed states above, scale 1.5 / 1.7 / 1.9: TGV 17 / 15 / 14, cylinder 20 / 18 / 18
-# (1.7 keeps a margin below 2 for the inexact nested cycle).
+# two-level cycle stays SPD; the nested cycle is checked by the tests. 1.7, tuned with OMEGA
+# on developed states, keeps a margin below 2 for the inexact nested cycle
+# (docs/performance.md, "The pressure solve: Jacobi or multigrid").
 CORRECTION_SCALE = 1.7
 CENTRE = 4  # stencil slot of offset (0, 0); slot = 3 (ox + 1) + (oy + 1)
 
@@ -219,7 +213,8 @@ def v_cycle_preconditioner(
 
     Args:
         grid: the cell-list grid, each particle's cell and its neighbours' cell slots.
-        matvec, diagonal: the fine operator and its diagonal (identity rows off ``unknown``).
+        matvec (Callable): the fine operator, ``x -> A x`` (identity rows off ``unknown``).
+        diagonal: the fine operator's diagonal (1 off ``unknown``).
         to_unknown: [N, K] couplings a_ij to unknown neighbours (zero elsewhere).
         unknown: [N] rows solved for (each with a coupling: diagonal > 0).
         singular: the operator has no Dirichlet row (its null space is the constants).

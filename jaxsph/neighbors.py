@@ -86,8 +86,8 @@ def materialize(field: Array) -> Array:
 
     XLA's CPU fusion otherwise fuses the field's producer into the [N, K] gather that reads
     it and recomputes it once per gathered element: a density sum gathered as V_j costs K
-    times the sum (11 of 130 ms per step at N = 40,000). ``optimization_barrier`` does not
-    stop that fusion; an identity scatter does (a scatter is never fused into a consumer).
+    times the sum (docs/design.md, "Memory layout and XLA"). ``optimization_barrier`` does
+    not stop that fusion; an identity scatter does (a scatter is never fused into a consumer).
     """
     rows = jnp.arange(field.shape[0])
     return jnp.zeros_like(field).at[rows].set(field, unique_indices=True, indices_are_sorted=True)
@@ -99,8 +99,8 @@ def sort_by_cell(config: Config, state: State) -> State:
     A permutation: the physics is unchanged (up to the summation order of the pair sums), but
     neighbours then sit close in memory, so the [N, K] gathers stay local. The circulating
     channel scrambles slots (a particle leaving at the outflow comes back at the inflow in its
-    old slot): a late state of the Re 80 cylinder (48,156 slots) took 0.89x the time per step
-    sorted.
+    old slot): sorted, a late state of the Re 80 channel takes 0.89x the time per step
+    (docs/design.md, "Memory layout and XLA").
     """
     cell_id = flat_cells(config, jax.lax.stop_gradient(state.position), state.active)
     _, order = sorted_by_cell(cell_id)
@@ -117,8 +117,9 @@ def flat_cells(config: Config, position: Float[Array, "n 2"], active: Bool[Array
 def sorted_by_cell(cell_id: Int[Array, " n"]):
     """(cell ids in ascending order, the slots in that order): a stable sort by cell.
 
-    Sorts the one int64 key ``cell * n + slot`` (unique keys, so any sort is stable): 4x
-    faster than a two-operand sort carrying the slots (1.3 vs 5.0 ms at n = 40,000).
+    Sorts the one int64 key ``cell * n + slot`` (unique keys, so any sort is stable): about
+    4x faster than a two-operand sort carrying the slots (docs/design.md, "Memory layout and
+    XLA").
     """
     n = cell_id.shape[0]
     key = jnp.sort(cell_id.astype(jnp.int64) * n + jnp.arange(n, dtype=jnp.int64))
@@ -159,8 +160,8 @@ def find_neighbors(
     counts = starts[1:] - starts[:-1]
     cell_overflow = jnp.max(counts) > m
 
-    # candidates per cell (its 3 x 3 block), then one row per particle: contiguous row copies
-    # instead of 9 scattered gathers per particle (1.2-1.6x faster at N = 40,000)
+    # candidates per cell (its 3 x 3 block), then one row per particle: contiguous row copies,
+    # faster than 9 scattered gathers per particle
     gx, gy = jnp.divmod(jnp.arange(n_cells, dtype=jnp.int32), ny)
     slot = jnp.arange(m, dtype=jnp.int32)
     candidates, valid, cand_pos = [], [], []
@@ -185,8 +186,8 @@ def find_neighbors(
     cell_cand = jnp.concatenate(candidates, axis=1)  # [cells, 9m]
     cell_ok = jnp.concatenate(valid, axis=1)
     # candidate positions per cell, computed once (XLA does not fuse a concatenate into its
-    # consumer): not refetched per particle in the test below. 0.92x the time of
-    # materialize's zeros + scatter at N = 40,000
+    # consumer, and it writes the table once where materialize writes it twice): not refetched
+    # per particle in the test below
     cell_pos = jnp.concatenate(cand_pos, axis=1)
     own = jnp.minimum(cell_id, n_cells - 1)  # inactive particles: masked below
     # i itself is candidate 4m + (its rank in its own cell) of its own cell's row (block (0, 0)
@@ -239,9 +240,8 @@ def _compact(within: Bool[Array, "n w"], k: int):
     Each row is cut into chunks of 12 columns; a chunk's bits index tables of its popcount and
     of the position of its r-th set bit (4,096 entries). Output slot s lies in the last chunk
     whose exclusive prefix count is <= s. Returns (columns [n, k], mask [n, k], True count per
-    row [n]). About 2x faster than the row-wise sort it replaced (27 vs 42 ms at N = 40,000,
-    108 columns); 12-column chunks (9 per row there) instead of 8 (14) took the whole search to
-    0.88-0.91x (interleaved A/B, medians); 9 to 18 columns all measured within 0.82-0.91x.
+    row [n]). Faster than a row-wise sort (other variants: docs/performance.md, "Tried and not
+    kept").
     """
     n, width = within.shape
     chunks = jnp.pad(within, ((0, 0), (0, -width % _CHUNK))).reshape(n, -1, _CHUNK)
@@ -249,7 +249,7 @@ def _compact(within: Bool[Array, "n w"], k: int):
     bits = jnp.sum(chunks.astype(jnp.int32) << shift, axis=2, dtype=jnp.int32)
     n_chunks = bits.shape[1]
     count = jnp.asarray(_POPCOUNT)[bits]
-    # the prefix sum written out: XLA's cumsum is a reduce-window, 1.7 ms at N = 40,000
+    # the prefix sum written out: XLA's cumsum is a slower reduce-window
     running = [count[:, 0]]
     for c in range(1, n_chunks):
         running.append(running[-1] + count[:, c])

@@ -114,8 +114,7 @@ def difference_gradient(
     every pair: sum_j V_j df L_i grad W_ij = L_i sum_j V_j df grad W_ij. For a vector field
     [N, C] the result is the [N, C, 2] Jacobian d f_c / d x_a (corrected: J L_i^T), summed
     component by component: each component's [N, K] gather is then fused into its sums,
-    where XLA writes an [N, K, C] gather to memory and reads it back (0.95-0.97x the TGV
-    step at N = 40,000).
+    where XLA would write an [N, K, C] gather to memory and read it back.
     """
     weighted = gradient_weights(pairs, volume)
 

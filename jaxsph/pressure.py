@@ -18,9 +18,9 @@ Dirichlet particles (the outflow buffer's reference pressure 0) are identity row
 couplings move to the right-hand side. Without any Dirichlet particle (periodic or closed
 boxes) the system is singular with the constants as null space: the source is projected to
 zero mean, CG solves the consistent system as it is (its iterates stay in the range, up to a
-constant), and the pressure is then shifted to zero mean. No gauge term in the matvec: the
-multigrid-preconditioned TGV step at N = 40,000 took 0.93x the time of one with a rank-one
-gauge term (``docs/speed.md``).
+constant), and the pressure is then shifted to zero mean. No rank-one gauge term in the
+matvec: it would cost a reduction over the unknowns in every CG iteration (docs/design.md,
+"Operators and the pressure solve").
 
 ``cg`` reports nothing about convergence (``info`` is None), so the true relative residual
 ``|b - A p| / |b|`` is computed after the solve and returned. Warm start: previous pressure.
@@ -124,11 +124,14 @@ def solve_pressure(
     """Solve <lap p>_i = source_i for the unknown rows.
 
     Args:
-        pairs, laplacian_coeff, volume: as for ``poisson_operator``.
+        pairs: neighbour pairs, as for ``poisson_operator``.
+        laplacian_coeff: c_ij, as for ``poisson_operator``.
+        volume: particle volumes V_i.
         source: right-hand side of seed Eq. 1 per particle (read on unknown rows only).
         unknown: rows solved for (fluid particles).
         x0: warm start; on ``fixed`` rows, their prescribed (Dirichlet) pressure.
-        tol, maxiter: CG relative tolerance and iteration budget.
+        tol: CG relative tolerance.
+        maxiter: CG iteration budget.
         fixed: Dirichlet particles, or None for a zero-mean solution (no Dirichlet row).
         grid: precondition with the multigrid V-cycle on these cells (``multigrid``);
             None: Jacobi.

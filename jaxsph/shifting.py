@@ -15,12 +15,11 @@ Why the second order matters: the first-order transfer drops ``1/2 dr . H . dr``
 Hessian of u) every step. Over shifts of varying direction its mean is ``<|dr|^2>/4 lap u``, so
 the dropped term acts as a negative viscosity ``-<|dr|^2> / (4 dt)``; as dr is a fixed fraction
 of dx per step at fixed cfl (``C U_max dt``, up to the cap), it is a first-order time-step error.
-Measured (docs/cylinder.md, "Shifting to second order", with the shift then at the start of
-the step): at cfl 0.25 the second order removes most of the time-step error of the cylinder's
-steady wake; on the Taylor-Green vortex (nx 32, t = 2) it moves the kinetic-energy error from
-+1.09 to -0.75 % (with the shift at the end of the step, docs/speed.md: +0.47 to -1.16 %, the
-same diffusion added back, now over-shooting); at cfl 0.5 it over-damps the Taylor-Green
-vortex, where the first order's anti-diffusion happens to offset the explicit viscous step.
+At cfl 0.25 the second order removes most of the time-step error of the cylinder's steady
+wake (docs/validation/cylinder.md, "Tried and not kept"); on the Taylor-Green vortex (nx 32,
+t = 2) it adds the diffusion back and over-shoots, the decay turning from too slow to too fast
+(``tests/test_integrate.py``), and at cfl 0.5 it over-damps the vortex, where the first
+order's anti-diffusion happens to offset the explicit viscous step (docs/validation/core.md).
 So ``Config`` and the scenes default to order 1, except the cylinder scene (cfl 0.25), whose
 default is 2 (its ``fast`` preset, cfl 0.5, sets 1).
 """
@@ -51,8 +50,8 @@ def shifting_displacement(
     in the mean distance rbar_i = sum t r / sum t: the displacement is then a continuous
     (and differentiable) function of the positions. Xu's original sums over the neighbours
     within the support without weights, so a neighbour entering the support makes rbar and
-    dr_i jump; finite differences of a run then see those jumps (measured: TGV 24 x 24, 23
-    steps, autodiff and FD of dKE/dRe differ 50x with it, agree to 6e-9 without shifting).
+    dr_i jump; finite differences of a run then see those jumps and disagree with autodiff
+    (docs/validation/gradients.md, "Gradient checks").
     """
     if taper_radius is None:
         taper = pairs.mask.astype(pairs.dist.dtype)
@@ -83,7 +82,8 @@ def stop_at_surfaces(
     Xu's shift sees the wall particles only as neighbours, and a solid cut from the lattice
     has gaps between them: at D/dx 5 the particles packed against a cylinder's front
     stagnation point were shifted into those gaps at the 0.2 dx cap, step after step, until one
-    lay more than dx / 2 inside the body (docs/reliability.md, "Shifting across a surface").
+    lay more than dx / 2 inside the body (docs/validation/reliability.md, "Shifting at solid
+    surfaces").
     """
     into = jnp.maximum(-jnp.sum(shift * normal, axis=-1), 0.0)
     allowed = jnp.minimum(into, jnp.maximum(gap, 0.0))

@@ -9,7 +9,7 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
 def pytest_configure(config):
-    """One persistent compilation cache for the session, its subprocesses included: tests and
+    """One persistent compilation cache for the test run, its subprocesses included: tests and
     notebooks that build the same scene compile its programs once (the cache is keyed on the
     program, not on the Python function that traced it)."""
     cache = tempfile.mkdtemp(prefix="jaxsph-tests-xla-")

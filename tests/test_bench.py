@@ -28,7 +28,7 @@ def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     assert row["cg_residual"] <= 10 * row["cg_tol"]
     assert row["us_per_particle_step"] == pytest.approx(1e3 * row["step_ms"] / 144)
     assert row["steal_percent"] is None or 0 <= row["steal_percent"] <= 100
-    # the single kernel sums, each with its ratio to the C figure of issue #5
+    # the single kernel sums, each with its ratio to the fixed C figure (bench.C_REFERENCE_MS)
     from jaxsph.bench import C_REFERENCE_MS
 
     for key in C_REFERENCE_MS:

@@ -232,10 +232,7 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
     the shifted velocities drops |dr|^2/4 lap u every step, a negative viscosity, so the
     vortex decays too slowly (signed kinetic-energy error > 0); the second-order transfer
     adds that diffusion back. Measured: KE error +0.52 % -> -1.31 %, u_max error 1.15 % ->
-    0.11 % (+0.66 % -> -1.20 % and 1.24 % -> 0.33 % before the one-sum divergence's
-    summation order; +0.47 % -> -1.16 % before the component-wise gradient's; before shifting
-    moved to the end of the step: +1.09 % -> -0.75 %, 1.16-1.49 % -> 0.27-0.63 %). The
-    change of the KE error is the robust measure: the error itself is the sum of that
+    0.11 %. The change of the KE error is the robust measure: the error itself is the sum of that
     anti-diffusion and of the disordered particles' own dissipation, which moves with
     round-off and with the place of the shift in the step."""
     from jaxsph.scenes.taylor_green import kinetic_energy_error
@@ -250,5 +247,5 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
         signed[order] = kinetic_energy_error(scene.state, result.final, scene.values["re"])
     print("signed KE error", signed, {o: f"{m['u_max_rel_error']:.2e}" for o, m in errors.items()})
     assert signed[1] > 0  # the anti-diffusion: too slow a decay
-    assert signed[1] - signed[2] > 0.008  # measured 0.0183 (0.0186, 0.0184 before)
+    assert signed[1] - signed[2] > 0.008  # measured 0.0183
     assert errors[2]["u_max_rel_error"] < 0.75 * errors[1]["u_max_rel_error"]

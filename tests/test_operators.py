@@ -11,7 +11,7 @@ from jaxsph import operators, shifting
 from jaxsph.boundaries import Disk
 from jaxsph.neighbors import find_neighbors
 from jaxsph.scenes._build import lattice_mass
-from jaxsph.scenes._spec import lattice
+from jaxsph.scenes.spec import lattice
 from jaxsph.state import Config
 
 NX = 24

@@ -134,8 +134,9 @@ def test_scaled_jacobi_cg_matches_a_dense_solve(cavity_geometry, dirichlet):
 def test_the_gradient_of_the_solution_does_not_depend_on_the_warm_start(cavity_geometry):
     """Reverse mode solves the adjoint system from a zero start (``conjugate_gradient``): the
     forward's warm start guesses the pressure, not the adjoint, so the gradient is the same
-    to the bit whatever the warm start. ``jsl.cg`` alone started the adjoint from it (measured:
-    7e-12 relative off with this start, 9e-8 with one 1e9 off, and more iterations)."""
+    to the bit whatever the warm start. ``jsl.cg`` alone would start the adjoint from it
+    (measured: 7e-12 relative off with this start, 9e-8 with one 1e9 off, and more
+    iterations)."""
     scene, state, pairs, volume, coeff = cavity_geometry
     unknown = state.is_fluid
     x = state.position

@@ -1,4 +1,6 @@
-"""Heavy validations of issue #2 (opt in: ``pytest -m slow``); numbers in docs/verification.md."""
+"""Full-size validations of the ISPH core (opt in: ``pytest -m slow``): the Taylor-Green vortex
+at Re 100 and its convergence, Poiseuille flow and the lid-driven cavity against Ghia et al.
+(1982). The measured values are in docs/validation/core.md."""
 
 import pytest
 
