@@ -8,6 +8,7 @@ import pytest
 from jaxsph.cli import EXIT_BAD_INPUT, main
 
 
+@pytest.mark.integration
 def test_bench_writes_json_and_markdown_with_every_phase(tmp_path, capsys):
     out = tmp_path / "bench"
     assert (

@@ -126,6 +126,7 @@ def test_simulation_error_keeps_output(tmp_path):
     assert history["status"][-1] & Status.NEIGHBOR_OVERFLOW
 
 
+@pytest.mark.integration
 def test_automatic_capacities_grow_instead_of_stopping_and_resume_with_them(tmp_path):
     """A run whose automatic capacities are too small (8 neighbour and 4 cell slots here, the
     parameters left at 0) raises them, reruns the chunk, and ends exactly as a run built with

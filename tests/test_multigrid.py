@@ -125,6 +125,7 @@ def smooth_source(state):
     return jnp.where(state.is_fluid, jnp.sin(3.0 * x / x.max()) * jnp.cos(2.0 * y / y.max()), 0)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name", ["cavity", "channel"])
 def test_multigrid_cg_reaches_the_jacobi_solution_in_fewer_iterations(name):
     problem = (name, *jittered_problem(*PROBLEMS[name]))
@@ -146,6 +147,7 @@ def test_multigrid_cg_reaches_the_jacobi_solution_in_fewer_iterations(name):
     assert float(jnp.max(jnp.abs(p_mg - reference))) < 1e-6 * scale
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name", ["channel", "cavity"])
 def test_gradient_through_the_multigrid_solve_matches_finite_differences(name):
     """d/dtheta of sum(w p) with the volumes scaled by (1 + theta s): the adjoint solve of
@@ -182,7 +184,7 @@ def test_gradient_through_the_multigrid_solve_matches_finite_differences(name):
     ],
 )
 def test_auto_preconditioner_switches_to_multigrid_with_the_particle_count(values, expected):
-    from jaxsph.scenes._spec import AUTO_MULTIGRID_SLOTS
+    from jaxsph.scenes.spec import AUTO_MULTIGRID_SLOTS
 
     assert 16**2 < AUTO_MULTIGRID_SLOTS <= 64**2
     assert scenes.build("taylor-green", values).config.preconditioner == expected

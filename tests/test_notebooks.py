@@ -8,6 +8,8 @@ import pathlib
 import matplotlib
 import pytest
 
+pytestmark = pytest.mark.integration  # each notebook is a whole workflow
+
 NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 
 

@@ -5,6 +5,7 @@ finite fields or stopped with a diagnosed status; never an XLA error, a hang or 
 import re
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -74,6 +75,7 @@ def tgv_configurations(draw):
     }
 
 
+@pytest.mark.integration
 @RUNS
 @given(values=tgv_configurations())
 def test_random_configuration_runs_healthy_or_stops_with_a_diagnosis(values):

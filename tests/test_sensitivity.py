@@ -202,6 +202,7 @@ def test_unknown_output_is_refused(tgv):
         sensitivity.output_fn(tgv, "cd_mean")
 
 
+@pytest.mark.integration
 def test_calibration_recovers_the_reynolds_number_of_a_target_decay(caplog):
     """Inverse problem: the KE decay of Re 80 is the target; start at Re 120. L-BFGS with its
     line search: measured 5-6 iterations (Adam at a fixed rate oscillated about Re 80 and met
