@@ -156,7 +156,7 @@ def strouhal_number(
 
 def signal_stats(
     time: Float[ArrayLike, " n"], signal: Float[ArrayLike, " n"], *, window: float | None = None
-) -> dict[str, float]:
+) -> dict[str, Float[Array, ""]]:
     """Statistics of a signal (e.g. Cl or Cd) over ``time >= time[-1] - window``.
 
     Time averages use trapezoidal weights (``<g> = sum_k w_k g_k / T``), so non-uniform
@@ -359,7 +359,9 @@ def recirculation_length(
     return jnp.where(crossing, x0 - x_rear, jnp.where(u[first] < 0.0, jnp.nan, 0.0))
 
 
-def regime(cl_amplitude: float, periods: float, *, threshold: float = 0.02) -> str:
+def regime(
+    cl_amplitude: Float[ArrayLike, ""], periods: Float[ArrayLike, ""], *, threshold: float = 0.02
+) -> str:
     """Flow regime from the lift fluctuation amplitude ``(max Cl - min Cl) / 2`` and the number
     of periods of the lift's dominant frequency in the averaging window (St T for D = U = 1).
 
@@ -376,7 +378,13 @@ def regime(cl_amplitude: float, periods: float, *, threshold: float = 0.02) -> s
     return "shedding" if float(cl_amplitude) >= threshold and float(periods) >= 1 else "steady"
 
 
-def window_note(cl_amplitude: float, periods: float, window: float, *, threshold: float):
+def window_note(
+    cl_amplitude: Float[ArrayLike, ""],
+    periods: Float[ArrayLike, ""],
+    window: float,
+    *,
+    threshold: float,
+):
     """A warning's text when the lift fluctuates (``cl_amplitude >= threshold``) but the
     averaging window holds fewer than ``MIN_PERIODS`` periods of its dominant frequency, else
     None. ``strouhal_number`` on sinusoids (``tests/test_diagnostics.py``): within 0.5 % from

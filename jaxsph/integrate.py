@@ -39,7 +39,7 @@ import math
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jaxtyping import Array, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from jaxsph import boundaries, diagnostics, multigrid, operators, pressure, shifting
 from jaxsph.health import health_bits
@@ -75,7 +75,7 @@ class StepDiagnostics(eqx.Module):
     wake_volume: Float[Array, " b"]
     status: Array
 
-    def series(self) -> dict[str, Array]:
+    def series(self) -> dict[str, ArrayLike]:
         """The diagnostics as named series over the steps: forces split into ``name_x`` and
         ``name_y``, the probe profiles (``PROFILES``) kept as [steps, bins]. Works on traced
         arrays (``jaxsph.sensitivity``) and on numpy ones (``driver.history_dict``)."""

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
-from jaxtyping import Array, Bool, Float, Int
+from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from jaxsph.neighbors import Neighbors, displacement, materialize
 from jaxsph.state import Config
@@ -166,7 +166,7 @@ def pressure_acceleration(
     density: Float[Array, " n"],
     mass: Float[Array, " n"],
     correction: Float[Array, "n 2 2"] | None,
-    blend: Float[Array, ""],
+    blend: Float[ArrayLike, ""],
 ) -> Float[Array, "n 2"]:
     """-grad p / rho for the configured model, summed over the neighbours j of i:
 

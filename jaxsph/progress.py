@@ -9,7 +9,6 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from typing import TextIO
 
 
 def _format_duration(seconds: float) -> str:
@@ -21,7 +20,7 @@ def _format_duration(seconds: float) -> str:
     return f"{s // 3600} h {s % 3600 // 60:02d} min"
 
 
-def _format_value(value: float) -> str:
+def _format_value(value: int | float) -> str:
     return str(value) if isinstance(value, int) else f"{value:.4g}"
 
 
@@ -45,7 +44,7 @@ class ProgressBar:
         *,
         initial: int = 0,
         label: str = "",
-        stream: TextIO | None = None,
+        stream: object | None = None,
         enabled: bool = True,
         width: int = 30,
         clock: Callable[[], float] = time.perf_counter,
@@ -63,7 +62,7 @@ class ProgressBar:
         self._last_len = 0
         self._last_decile = -1
 
-    def update(self, done: int, **info: float) -> None:
+    def update(self, done: int, **info: int | float) -> None:
         """Redraw the bar after ``done`` steps.
 
         Args:

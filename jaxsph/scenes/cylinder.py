@@ -477,7 +477,7 @@ def _fluid(state):
     return x, u, volume
 
 
-def wake_length(time, history: dict, config, window: float):
+def wake_length(time, history: dict, config, window: float | None):
     """L/D from the rear surface of the centreline velocity averaged over the window.
 
     The centreline profile is the time average over the window of ``config.wake_probe``'s

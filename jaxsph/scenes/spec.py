@@ -58,8 +58,8 @@ class Parameter:
     default: Any
     doc: str
     type: type = float
-    low: float | None = None
-    high: float | None = None
+    low: int | float | None = None
+    high: int | float | None = None
     low_open: bool = False
     choices: tuple | None = None
 
@@ -263,7 +263,7 @@ class Scene:
     state: State
     n_steps: int
     dt_limits: dict
-    metrics: Callable[[State, State, dict], dict]
+    metrics: Callable[[State, State, dict], dict] | None
     geometry: dict = dataclasses.field(default_factory=dict)
 
 
