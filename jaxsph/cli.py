@@ -47,6 +47,35 @@ def parse_assignments(items: list[str]) -> dict[str, str]:
     return out
 
 
+def check_out(folder: str, option: str = "--out") -> str:
+    """Refuse an output folder that cannot hold the output: an existing file, or a folder that
+    cannot be created (a missing or read-only parent, ``/proc/x``). Creates no folder: the ones
+    made to test it are removed again. Returns ``folder``."""
+    path = Path(folder)
+    if path.exists():
+        if not path.is_dir():
+            raise ParameterError(f"{option} {folder!r} is a file; it must name a folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise ParameterError(f"{option} {folder!r} is a folder that cannot be written to")
+        return folder
+    missing = []
+    for parent in (path, *path.parents):
+        if parent.exists():
+            break
+        missing.append(parent)
+    try:
+        path.mkdir(parents=True)
+    except OSError as err:
+        for made in missing:  # what mkdir made before it failed
+            if made.is_dir():
+                made.rmdir()
+        reason = err.strerror or type(err).__name__
+        raise ParameterError(f"{option} {folder!r} cannot be created: {reason}") from None
+    for made in missing:
+        made.rmdir()
+    return folder
+
+
 def cmd_scenes(args) -> int:
     """``jaxsph scenes``: print the presets, then each scene with its parameters (default,
     allowed values, meaning)."""
@@ -102,8 +131,10 @@ def cmd_run(args) -> int:
             f"--out {args.out!r} and --resume {args.resume!r} name different folders; "
             "--resume DIR continues the run in DIR"
         )
+    out = check_out(
+        args.resume or args.out or f"runs/{args.scene}", "--resume" if args.resume else "--out"
+    )
     scene = scenes.build(args.scene, overrides_of(args))
-    out = args.resume or args.out or f"runs/{args.scene}"
     try:
         with one_line_warnings():
             result = simulate(
@@ -136,12 +167,14 @@ def cmd_grad(args) -> int:
     from jaxsph import io
     from jaxsph.state import describe_status
 
-    scene = scenes.build(args.scene, overrides_of(args))
     wrt = [w.strip() for w in args.wrt.split(",") if w.strip()]
     if not wrt:
         raise ParameterError("--wrt expects PARAM[,PARAM...]")
+    sensitivity.check_names(wrt)
     if not 0 < args.fd_step < 1:
         raise ParameterError(f"--fd-step must be in (0, 1); got {args.fd_step}")
+    out = pathlib.Path(check_out(args.out or f"runs/{args.scene}-grad"))
+    scene = scenes.build(args.scene, overrides_of(args))
     start = time.perf_counter()
     result = sensitivity.gradient(
         scene,
@@ -155,7 +188,6 @@ def cmd_grad(args) -> int:
     result["status"] = "ok" if status == 0 else "; ".join(describe_status(status))
     result.update(scene=scene.name, params=scene.values, steps=scene.n_steps)
     result["wall_time_s"] = time.perf_counter() - start
-    out = pathlib.Path(args.out or f"runs/{args.scene}-grad")
     out.mkdir(parents=True, exist_ok=True)
     io.write_json_atomic(out / "gradient.json", result)
     print(json.dumps({"out": str(out), "value": result["value"], "wrt": result["wrt"]}))
@@ -186,6 +218,7 @@ def cmd_sweep(args) -> int:
 
     from jaxsph import io, plotting, sweep
 
+    out = pathlib.Path(check_out(args.out or f"runs/{args.scene}-sweep"))
     with one_line_warnings():
         result = sweep.sweep(
             args.scene,
@@ -194,7 +227,6 @@ def cmd_sweep(args) -> int:
             devices=args.devices,
             progress=not args.quiet,
         )
-    out = pathlib.Path(args.out or f"runs/{args.scene}-sweep")
     out.mkdir(parents=True, exist_ok=True)
     keys = list(dict.fromkeys(k for row in result.rows for k in row))
     with (out / "sweep.csv").open("w", newline="") as f:
@@ -242,10 +274,10 @@ def cmd_bench(args) -> int:
         args.warm_steps = bench.WARM_STEPS
     if not 0 <= args.warm_steps <= 100_000:
         raise ParameterError(f"--warm-steps must be in [0, 100000]; got {args.warm_steps}")
+    out = pathlib.Path(check_out(args.out or "runs/bench"))
     overrides = overrides_of(args)
     for precision in args.precision:  # validate every case before the first compiles
         bench.build(args.scene, args.n[0], precision, overrides)
-    out = pathlib.Path(args.out or "runs/bench")
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in args.n:

@@ -54,20 +54,47 @@ PARAMETERS = {
     "gradient_blend": "pressure-gradient blend b, 0 = sum, 1 = corrected (needs "
     "gradient_model=blend)",
 }
+# the Params field each parameter writes (``apply``); two parameters that write one field
+# cannot be differentiated together (the last one written would win, the other's gradient 0)
+FIELDS = {
+    "re": "viscosity",
+    "viscosity": "viscosity",
+    "inflow_speed": "inflow_speed",
+    "alpha": "alpha",
+    "shift_coefficient": "shift_coefficient",
+    "gradient_blend": "gradient_blend",
+}
 CHECKPOINT_MODES = ("nested", "nested-lean", "step", "none")
 
 
 OUTPUTS = {name: ("kinetic_energy", *spec.output_names) for name, spec in scenes.SCENES.items()}
 
 
-def check_parameters(scene: Scene, names) -> None:
-    """Raise ``ParameterError`` for names that are unknown or have no effect in ``scene``."""
+def check_names(names) -> None:
+    """Raise ``ParameterError`` for names that are unknown, repeated, or that write the same
+    ``Params`` field as another name (``FIELDS``: re and viscosity both set the viscosity)."""
+    writer = {}
     for name in names:
         if name not in PARAMETERS:
             raise ParameterError(
                 f"cannot differentiate with respect to '{name}'; differentiable parameters: "
                 f"{', '.join(PARAMETERS)}"
             )
+        if name in writer.values():
+            raise ParameterError(f"parameter '{name}' is listed twice")
+        field = FIELDS[name]
+        if field in writer:
+            raise ParameterError(
+                f"parameters '{writer[field]}' and '{name}' cannot be differentiated together: "
+                f"both set the {field}; choose one of them"
+            )
+        writer[field] = name
+
+
+def check_parameters(scene: Scene, names) -> None:
+    """Raise ``ParameterError`` for names that are unknown, repeated, write the same field as
+    another name (``check_names``) or have no effect in ``scene``."""
+    check_names(names)
     config = scene.config
     inert = {
         "shift_coefficient": (not config.shifting, "shifting=true"),
@@ -111,8 +138,7 @@ def apply(scene: Scene, theta: dict) -> Params:
         value = jnp.asarray(value, dtype=params.viscosity.dtype)
         if name == "re":
             value = scene.params.viscosity * scene.values["re"] / value
-            name = "viscosity"
-        params = eqx.tree_at(lambda q, n=name: getattr(q, n), params, value)
+        params = eqx.tree_at(lambda q, n=FIELDS[name]: getattr(q, n), params, value)
     return params
 
 

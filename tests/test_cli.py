@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import io as stdio
 import json
+import pathlib
 import subprocess
 import sys
 import time
@@ -14,7 +15,9 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+import jaxsph.bench
 import jaxsph.driver
+import jaxsph.sweep
 from jaxsph import io, scenes
 from jaxsph.cli import EXIT_BAD_INPUT, EXIT_BROKEN_PIPE, EXIT_UNHEALTHY, main
 
@@ -24,6 +27,8 @@ N_SMALL = 16 * 16
 # explicit-dt hard limit of the small TGV: min(h / U, 0.125 h^2 / nu), h = 1.3 / 16, nu = 1/100
 H_SMALL = 1.3 / 16
 DT_LIMIT = min(H_SMALL / 1.0, 0.125 * H_SMALL**2 * 100.0)
+# narrowest cylinder channel at resolution 4: D + 2 * support, support = 2 * 1.3 * D / 4
+MIN_WIDTH_R4 = 1.0 + 2 * 2.6 / 4
 
 
 def _allowed(name, scene=TGV):
@@ -70,6 +75,27 @@ BAD_INPUT = {
         ["run", TGV, "--set", "precision=float16"],
         ["precision", _allowed("precision"), "float16"],
     ),
+    "cylinder-too-narrow": (
+        ["run", "cylinder", "--set", "width=2", "--set", "resolution=4"],
+        ["parameter 'width'", f"more than {MIN_WIDTH_R4:g} D", "resolution 4", "got 2"],
+    ),
+    "cylinder-offset-too-large": (
+        [
+            "run",
+            "cylinder",
+            "--set",
+            "width=3",
+            "--set",
+            "resolution=4",
+            "--set",
+            "center_offset=1",
+        ],
+        ["'center_offset'", f"|offset| < {(3 - MIN_WIDTH_R4) / 2:g}"],
+    ),
+    "grad-re-and-viscosity": (
+        ["grad", TGV, *SMALL, "--of", "kinetic_energy_decay", "--wrt", "viscosity,re"],
+        ["'viscosity' and 're'", "both set the viscosity"],
+    ),
 }
 
 
@@ -93,6 +119,62 @@ def test_bad_input_is_one_line_exit_2_before_compiling(case, no_simulate, capsys
     for text in expected:
         assert text in message, f"{text!r} not in {message!r}"
     assert not out_dir.exists()
+
+
+def test_a_narrow_cylinder_channel_blames_the_width_not_the_offset(capsys):
+    assert main(["run", "cylinder", "--set", "width=2", "--set", "resolution=4"]) == 2
+    assert "center_offset" not in capsys.readouterr().err
+
+
+class Built(Exception):
+    """Raised by the stand-in scene builders: the output folder passed its check."""
+
+
+@pytest.fixture
+def no_build(monkeypatch):
+    def fake(*args, **kwargs):
+        raise Built
+
+    for module, name in ((scenes, "build"), (jaxsph.sweep, "sweep"), (jaxsph.bench, "build")):
+        monkeypatch.setattr(module, name, fake)
+
+
+OUT_COMMANDS = {
+    "run": ["run", TGV, *SMALL],
+    "grad": ["grad", TGV, *SMALL, "--of", "kinetic_energy", "--wrt", "re"],
+    "sweep": ["sweep", TGV, *SMALL, "--vary", "re=50,100"],
+    "bench": ["bench", "--n", "64", "--repeats", "1"],
+}
+BAD_OUT = {
+    "a-file": (lambda tmp: tmp / "file", "is a file"),
+    "below-a-file": (lambda tmp: tmp / "file" / "sub", "cannot be created"),
+    "in-proc": (lambda tmp: pathlib.Path("/proc/x"), "cannot be created"),
+}
+
+
+@pytest.mark.parametrize("bad", list(BAD_OUT))
+@pytest.mark.parametrize("command", list(OUT_COMMANDS))
+def test_an_unusable_out_is_refused_before_the_scene_is_built(
+    command, bad, no_build, capsys, tmp_path
+):
+    folder, expected = BAD_OUT[bad]
+    folder = folder(tmp_path)
+    if bad == "in-proc" and not pathlib.Path("/proc").is_dir():
+        pytest.skip("no /proc")
+    (tmp_path / "file").write_text("kept")
+    rc = main([*OUT_COMMANDS[command], "--out", str(folder)])
+    err = capsys.readouterr().err
+    assert rc == EXIT_BAD_INPUT
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert err.startswith(f"jaxsph: error: --out {str(folder)!r} {expected}")
+    assert (tmp_path / "file").read_text() == "kept"
+
+
+@pytest.mark.parametrize("command", list(OUT_COMMANDS))
+def test_a_new_out_passes_its_check_and_is_not_created_by_it(command, no_build, tmp_path):
+    with pytest.raises(Built):
+        main([*OUT_COMMANDS[command], "--out", str(tmp_path / "new" / "out")])
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_allowed_ranges_in_messages_match_the_declarations():

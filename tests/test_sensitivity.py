@@ -197,6 +197,41 @@ def test_parameters_without_effect_are_refused(options, wrt, message):
         sensitivity.gradient(scene, "kinetic_energy", [wrt])
 
 
+@pytest.mark.parametrize(
+    ("wrt", "message"),
+    [
+        (["viscosity", "re"], "'viscosity' and 're' cannot be differentiated together: both set"),
+        (["re", "alpha", "viscosity"], "'re' and 'viscosity' cannot be differentiated together"),
+        (["alpha", "alpha"], "parameter 'alpha' is listed twice"),
+    ],
+)
+def test_parameters_that_write_one_field_are_refused(wrt, message):
+    scene = scenes.build("taylor-green", {"nx": 16, "t_end": 0.02})
+    with pytest.raises(scenes.ParameterError, match=message):
+        sensitivity.gradient(scene, "kinetic_energy_decay", wrt)
+    with pytest.raises(scenes.ParameterError, match=message):
+        sensitivity.check_parameters(scene, wrt)
+
+
+def test_every_pair_of_parameters_that_share_a_field_is_refused():
+    """``FIELDS`` names the Params field ``apply`` writes for each parameter; every pair that
+    shares one is refused, and every other pair is accepted."""
+    assert set(sensitivity.FIELDS) == set(sensitivity.PARAMETERS)
+    scene = scenes.build("taylor-green", {"nx": 16, "t_end": 0.02})
+    theta = sensitivity.base_values(scene)
+    for name, field in sensitivity.FIELDS.items():  # apply writes the field FIELDS names
+        changed = sensitivity.apply(scene, {name: theta[name] + 1})
+        assert float(getattr(changed, field)) != float(getattr(scene.params, field)), name
+    names = list(sensitivity.PARAMETERS)
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            if sensitivity.FIELDS[a] == sensitivity.FIELDS[b]:
+                with pytest.raises(scenes.ParameterError, match="cannot be differentiated"):
+                    sensitivity.check_names([a, b])
+            else:
+                sensitivity.check_names([a, b])
+
+
 def test_unknown_output_is_refused(tgv):
     with pytest.raises(scenes.ParameterError, match="output 'cd_mean' is not available"):
         sensitivity.output_fn(tgv, "cd_mean")

@@ -155,8 +155,15 @@ def build(values: dict) -> Scene:
     length = values["upstream"] + values["downstream"]
     width = values["width"]
     yc = 0.5 * width + values["center_offset"]
-    if not (radius + cutoff < yc < width - radius - cutoff):
-        raise _param_error("center_offset", f"|offset| < {0.5 * width - radius - cutoff:.3g}")
+    margin = radius + cutoff  # the body plus one kernel support of fluid to each wall
+    if not width > 2 * margin:
+        raise ParameterError(
+            f"parameter 'width' must be more than {2 * margin:.6g} D for resolution "
+            f"{values['resolution']} (the cylinder plus one kernel support to each wall); "
+            f"got {width:g}"
+        )
+    if not (margin < yc < width - margin):
+        raise _param_error("center_offset", f"|offset| < {0.5 * width - margin:.6g}")
     center = (values["upstream"], yc)
     n_buffer = wall_layers(cutoff, dx) + 1
     buffer = n_buffer * dx
@@ -249,8 +256,14 @@ def build(values: dict) -> Scene:
         kind=kinds,
         mass=lattice_mass(config, 1.0),
     )
+    # a run shorter than one time step has no force history to measure: refused
     params, n_steps, limits = scene_params(
-        values, config, viscosity=viscosity, u_ref=SPEED_FACTOR * peak, inflow_speed=1.0
+        values,
+        config,
+        viscosity=viscosity,
+        u_ref=SPEED_FACTOR * peak,
+        inflow_speed=1.0,
+        whole_step=True,
     )
     geometry = {"center": center, "radius": radius, "length": length, "width": width}
     scene = Scene("cylinder", values, config, params, state, n_steps, limits, None, geometry)

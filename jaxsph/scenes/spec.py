@@ -341,22 +341,56 @@ def time_step(values: dict, *, h: float, u_ref: float, viscosity: float) -> tupl
     return min(advective, viscous), limits
 
 
-def steps_for(t_end: float, dt_max: float) -> tuple[int, float]:
-    """Smallest step count with dt <= dt_max that lands exactly on t_end."""
+def steps_for(
+    t_end: float, dt_max: float, *, whole_step: bool = False, step: str = "one time step"
+) -> tuple[int, float]:
+    """Smallest step count with dt <= dt_max that lands exactly on t_end.
+
+    A t_end shorter than dt_max is one step of dt = t_end, or with ``whole_step`` a
+    ``ParameterError`` naming t_end and its smallest allowed value, dt_max to 6 digits rounded
+    down (``step`` says where dt_max comes from).
+    """
+    if whole_step and t_end < dt_max * (1 - 1e-5):
+        raise ParameterError(
+            f"parameter 't_end' must be >= {_round_down(dt_max)} ({step}); got {t_end!r}"
+        )
     n = max(1, math.ceil(t_end / dt_max - 1e-9))
     return n, t_end / n
 
 
+def _round_down(value: float) -> str:
+    """``value`` > 0 to 6 significant digits, rounded down: within 1e-5 of it, one step."""
+    text = f"{value:.6g}"
+    if float(text) > value:
+        scale = 10.0 ** (math.floor(math.log10(value)) - 5)
+        text = f"{math.floor(value / scale) * scale:.6g}"
+    return text
+
+
 def scene_params(
-    values: dict, config: Config, *, viscosity: float, u_ref: float, **extra
+    values: dict,
+    config: Config,
+    *,
+    viscosity: float,
+    u_ref: float,
+    whole_step: bool = False,
+    **extra,
 ) -> tuple[Params, int, dict]:
     """Params from the shared numerical parameters, with dt set from the time-step limits.
 
     Returns (params, number of steps to t_end, the dt limits); ``extra`` goes to
-    ``Params.create`` (body force, inflow speed).
+    ``Params.create`` (body force, inflow speed). With ``whole_step`` a t_end shorter than
+    one time step is a ``ParameterError`` (for scenes whose metrics need a whole step or more).
     """
     dt_max, limits = time_step(values, h=config.h, u_ref=u_ref, viscosity=viscosity)
-    n_steps, dt = steps_for(values["t_end"], dt_max)
+    if values["dt"] > 0:
+        step = "the explicit 'dt'"
+    else:
+        step = (
+            f"one time step at these settings: min(cfl h/U = {limits['dt_advective']:.6g}, "
+            f"0.125 h^2/nu = {limits['dt_viscous']:.6g})"
+        )
+    n_steps, dt = steps_for(values["t_end"], dt_max, whole_step=whole_step, step=step)
     params = Params.create(
         viscosity=viscosity,
         dt=dt,

@@ -31,6 +31,16 @@ from jaxsph.state import Kind
 OUTPUTS = ("kinetic_energy_decay", "kinetic_energy_rel_error")
 
 
+def speed_floor(dtype) -> float:
+    """The smallest exact speed, as a fraction of the initial one, that errors are relative to.
+
+    sqrt(eps) of the state's precision (1.5e-8 in float64, 3.5e-4 in float32; eps for the
+    kinetic energy, which goes as u^2): velocities carry round-off of order eps times their
+    initial amplitude, more than sqrt(eps) relative to an exact value below this floor.
+    """
+    return float(np.sqrt(np.finfo(np.dtype(dtype)).eps))
+
+
 def parameters() -> tuple[Parameter, ...]:
     """The scene's parameters: the shared numerical ones with this scene's defaults."""
     return numerics_parameters(
@@ -100,6 +110,10 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     ``kinetic_energy_rel_error`` (from ``outputs``) compares the kinetic energy with its
     initial value times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 /
     |u_exact(x)|_2 at the particle positions.
+
+    Where the exact value has decayed below ``speed_floor`` of its initial value (eps of it for
+    the kinetic energy), an error is relative to that floor instead: |a - a_exact| /
+    max(a_exact, floor a(0)), a small number for a run that decayed to round-off.
     """
     re = scene.values["re"]
     fluid = np.asarray(final.kind) == Kind.FLUID
@@ -108,10 +122,14 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     t = float(final.time)
     exact = analytic.taylor_green_velocity(x, t, re)
     speed = np.linalg.norm(u, axis=1)
-    u_max_exact = initial_max_speed(initial) * analytic.taylor_green_decay(t, re)
+    floor = speed_floor(final.velocity.dtype)
+    u_max_initial = initial_max_speed(initial)
+    u_max_exact = u_max_initial * analytic.taylor_green_decay(t, re)
+    u_initial = np.asarray(initial.velocity, np.float64)[np.asarray(initial.kind) == Kind.FLUID]
+    l2_exact = max(np.sum(exact**2), floor**2 * np.sum(u_initial**2))
     return {
-        "u_max_rel_error": abs(speed.max() - u_max_exact) / u_max_exact,
-        "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / np.sum(exact**2))),
+        "u_max_rel_error": abs(speed.max() - u_max_exact) / max(u_max_exact, floor * u_max_initial),
+        "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / l2_exact)),
         "kinetic_energy_rel_error": outputs(scene, initial, final, history, scene.params)[
             "kinetic_energy_rel_error"
         ],
@@ -120,12 +138,15 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
 
 def kinetic_energy_error(initial, final, re) -> jax.Array:
     """Signed relative error of the final kinetic energy against its initial value times the
-    analytic decay e^{2bt}, b = -8 pi^2 / Re (positive: the vortex decays too slowly).
+    analytic decay e^{2bt}, b = -8 pi^2 / Re (positive: the vortex decays too slowly); below
+    eps KE(0) (``speed_floor`` squared) relative to that floor instead.
 
     A 0-d array (jax.numpy: differentiable in the states and in ``re``)."""
     elapsed = jnp.asarray(final.time, jnp.float64) - jnp.asarray(initial.time, jnp.float64)
-    ke_exact = kinetic_energy(initial) * jnp.exp(-16.0 * math.pi**2 * elapsed / re)
-    return (kinetic_energy(final) - ke_exact) / ke_exact
+    ke_initial = kinetic_energy(initial)
+    ke_exact = ke_initial * jnp.exp(-16.0 * math.pi**2 * elapsed / re)
+    ke_floor = speed_floor(final.velocity.dtype) ** 2 * ke_initial
+    return (kinetic_energy(final) - ke_exact) / jnp.maximum(ke_exact, ke_floor)
 
 
 def kinetic_energy(state) -> jax.Array:
