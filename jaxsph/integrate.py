@@ -6,7 +6,10 @@ velocities, free-slip walls the tangential velocity of the fluid around them):
 0. drift ``x^{n+1/2} = x^n + dt/2 u^n``; neighbour list and pair geometry at x^{n+1/2} (the
    only ones built per step); free-slip wall particles take the fluid's tangential velocity;
 1. predictor ``u* = u^n + dt (nu <lap u^n> + f)`` (Morris Laplacian; wall pairs through the
-   configured no-slip model);
+   configured no-slip model), or with ``Config.viscous_order`` 2 the explicit midpoint
+   ``u* = u^n + dt (nu <lap u^{n+1/2}> + f)``, ``u^{n+1/2} = u^n + dt/2 (nu <lap u^n> + f)``,
+   which removes the O(nu k^2 dt) over-damping of the Euler step (docs/validation/cylinder.md,
+   "Order in time");
 2. pressure (seed Eq. 1) at x^{n+1/2}:
    ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``;
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
@@ -232,11 +235,17 @@ def make_step(config: Config):
         walls = boundaries.wall_pairs(config, state, pairs, solids) if config.has_walls else None
 
         # 1. predictor
+        force = params.body_force[None, :] if config.body_force else 0.0
         lap_terms = velocity_laplacian_terms(state, pairs, lap_coeff, walls)
+        if config.viscous_order == 2:
+            # explicit midpoint: the Laplacian of u^{n+1/2}; the pressure left out of the
+            # half step adds nu dt/2 <lap grad p>, a gradient, which the projection removes
+            u_mid = state.velocity + 0.5 * dt * (params.viscosity * jnp.sum(lap_terms, 1) + force)
+            u_mid = jnp.where(fluid[:, None], u_mid, state.velocity)
+            mid = eqx.tree_at(lambda s: s.velocity, state, u_mid)
+            lap_terms = velocity_laplacian_terms(mid, pairs, lap_coeff, walls)
         visc_terms = params.viscosity * lap_terms
-        accel = jnp.sum(visc_terms, axis=1)
-        if config.body_force:
-            accel = accel + params.body_force[None, :]
+        accel = jnp.sum(visc_terms, axis=1) + force
         u_star = state.velocity + dt * accel
         u_star = jnp.where(fluid[:, None], u_star, state.velocity)
 

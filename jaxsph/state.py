@@ -113,6 +113,9 @@ class Config:
         shifting_order: order of the Taylor transfer of the velocity to the shifted
             positions: 1 (Xu et al. 2009) or 2 (adds ``1/2 dr . H . dr``; removes the
             negative viscosity of the first-order transfer, ``jaxsph.shifting``).
+        viscous_order: order in time of the viscous predictor: 1 (explicit Euler,
+            ``nu <lap u^n>``) or 2 (explicit midpoint, ``nu <lap u^{n+1/2}>`` with
+            ``u^{n+1/2} = u^n + dt/2 (nu <lap u^n> + f)``; one more Laplacian sum).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
@@ -145,6 +148,7 @@ class Config:
     shifting: bool = False
     shifting_taper: bool = False
     shifting_order: int = 1
+    viscous_order: int = 1
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
@@ -203,6 +207,7 @@ class Config:
                 self.rotation_pulse.duration,
             )
         _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
+        _check(self.viscous_order in (1, 2), "viscous_order", "1 or 2", self.viscous_order)
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(

@@ -250,3 +250,29 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
     assert signed[1] > 0  # the anti-diffusion: too slow a decay
     assert signed[1] - signed[2] > 0.008  # measured 0.0183
     assert errors[2]["u_max_rel_error"] < 0.75 * errors[1]["u_max_rel_error"]
+
+
+def test_midpoint_viscous_predictor_removes_the_first_order_time_error():
+    """TGV Re 10, nx 16, no shifting, t = 0.2 at dt = 0.008, 0.004, 0.002 (the viscous limit is
+    0.0083): the explicit Euler predictor over-damps by O(nu k^2 dt), so its kinetic-energy
+    error moves by about half each time dt halves (measured 0.024, 0.079, 0.108: order 0.95);
+    the midpoint predictor's moves 30x less (0.1308, 0.1323, 0.1342). What stays is the
+    resolution's own error (+13 % at nx 16)."""
+    from jaxsph.scenes.taylor_green import kinetic_energy_error
+
+    spread = {}
+    for order in (1, 2):
+        errors = []
+        for dt in (0.008, 0.004, 0.002):
+            values = {"nx": 16, "re": 10.0, "t_end": 0.2, "dt": dt, "shifting": False}
+            scene = scenes.build("taylor-green", {**values, "viscous_order": order})
+            result = driver.simulate(scene)
+            assert result.summary["status"] == "ok"
+            errors.append(float(kinetic_energy_error(scene.state, result.final, 10.0)))
+        print(f"viscous_order {order}: KE errors {errors}")
+        assert errors[0] < errors[1] < errors[2]  # both under-shoot the dt -> 0 limit
+        spread[order] = errors[2] - errors[0]
+        if order == 1:  # first order: halving dt halves the change
+            ratio = (errors[1] - errors[0]) / (errors[2] - errors[1])
+            assert 1.4 < ratio < 2.8
+    assert spread[2] < 0.1 * spread[1]

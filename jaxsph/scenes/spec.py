@@ -141,6 +141,7 @@ def numerics_parameters(
     no_slip: bool,
     preconditioner: str = "jacobi",
     shifting_order: int = 1,
+    viscous_order: int = 1,
 ) -> tuple[Parameter, ...]:
     """Parameters shared by the ISPH scenes (defaults differ per scene)."""
     params = [
@@ -192,6 +193,14 @@ def numerics_parameters(
             "shifting_order",
             shifting_order,
             "Taylor order of the velocity transfer to shifted positions (1 = Xu et al. 2009)",
+            int,
+            1,
+            2,
+        ),
+        Parameter(
+            "viscous_order",
+            viscous_order,
+            "order in time of the viscous predictor (1 = explicit Euler, 2 = explicit midpoint)",
             int,
             1,
             2,
@@ -486,6 +495,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         shifting=values["shifting"],
         shifting_taper=values["shifting_taper"],
         shifting_order=values["shifting_order"],
+        viscous_order=values["viscous_order"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         preconditioner=resolve_preconditioner(values["preconditioner"], capacity),
