@@ -127,8 +127,9 @@ def _numeric(row: dict) -> dict:
     return out
 
 
-def write_csv(rows: list[dict], path: pathlib.Path) -> None:
-    keys = sorted({k for r in rows for k in r})
+def write_csv(rows: list[dict], path: pathlib.Path, keys: list[str] | None = None) -> None:
+    """Write ``rows`` to ``path``, the columns ``keys`` in that order (None: every key, sorted)."""
+    keys = keys or sorted({k for r in rows for k in r})
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=keys)
         writer.writeheader()

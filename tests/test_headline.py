@@ -1,0 +1,169 @@
+"""The cylinder headline table (experiments/validation/headline.py): the CSV's reference
+differences from stored records, and (slow) the D/dx 10 rows against the references."""
+
+import csv
+import importlib.util
+import json
+import pathlib
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).parent.parent / "experiments" / "validation" / "headline.py"
+_spec = importlib.util.spec_from_file_location("headline", SCRIPT)
+headline = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(headline)
+
+# L/D at Re 20 and 40 may lie this far (relative) outside the band of wake_length.csv: D/dx 10
+# resolves the bubble's shear layers with a few spacings; provisional, to be set from the
+# measured D/dx 10 rows
+LD_TOLERANCE = 0.08
+ST_TOLERANCE = 0.03  # St at Re 100 against Williamson's fit, relative
+FLUID_TOLERANCE = 0.01  # the fluid count's lowest and highest, relative to the initial count
+
+
+def _record(re, resolution, *, wake=None, strouhal=None, t_end=40.0, window=10.0):
+    """A stored record with only what ``headline.py table`` reads."""
+    metrics = {
+        "wake_length_over_d": wake,
+        "strouhal": strouhal,
+        "cd_mean": 1.5,
+        "cd_pressure_mean": 1.1,
+        "cd_viscous_mean": 0.4,
+        "cl_amplitude": 0.3 if strouhal else 0.01,
+        "regime": "shedding" if strouhal else "steady",
+        "fluid_particles_initial": 1000,
+        "fluid_particles_min": 990,
+        "fluid_particles_max": 1004,
+    }
+    params = {
+        "re": re,
+        "resolution": resolution,
+        "no_slip": "proper",
+        "upstream": 10.0,
+        "downstream": 12.0,
+        "width": 20.0,
+        "t_end": t_end,
+        "average_window": window,
+        "precision": "float64",
+    }
+    return {
+        "scene": "cylinder",
+        "params": params,
+        "metrics": metrics,
+        "status": "ok",
+        "steps": 100,
+        "particles": 2000,
+        "t_end": t_end,
+        "wall_time_s": 12.3,
+        "commit": "0123456789abcdef",
+        "commit_dirty": False,
+        "command": "jaxsph run cylinder --set re=...",
+        "machine": {"processor": "x86_64", "cpu_count": 2, "device_kind": "cpu"},
+    }
+
+
+def test_table_compares_with_the_band_and_williamson_and_draws_the_figure(tmp_path, capsys):
+    store = tmp_path / "store"
+    store.mkdir()
+    st_williamson = -3.3265 / 100 + 0.1816 + 1.6e-4 * 100  # Williamson (1988) at Re 100
+    records = {
+        "dx20_re20": _record(20.0, 20, wake=0.93, t_end=20.0, window=5.0),  # inside 0.91-0.94
+        "dx10_re40": _record(40.0, 10, wake=2.35 * 1.1),  # 10 % above 2.13-2.35
+        "dx10_re100": _record(100.0, 10, strouhal=st_williamson * 1.05, t_end=60.0, window=30.0),
+    }
+    for name, record in records.items():
+        (store / f"{name}.json").write_text(json.dumps(record))
+    out_csv, figure = tmp_path / "table.csv", tmp_path / "figure.png"
+    headline.main(["table", "--store", str(store), "--csv", str(out_csv), "--figure", str(figure)])
+
+    with out_csv.open() as f:
+        rows = {(int(r["resolution"]), float(r["re"])): r for r in csv.DictReader(f)}
+    assert sorted(rows) == [(10, 40.0), (10, 100.0), (20, 20.0)]
+    inside, above, shedding = rows[20, 20.0], rows[10, 40.0], rows[10, 100.0]
+    assert (inside["quantity"], inside["reference"]) == ("L/D", "0.91-0.94")
+    assert float(inside["reference_difference_pct"]) == 0.0
+    assert (above["quantity"], above["reference"]) == ("L/D", "2.13-2.35")
+    assert float(above["reference_difference_pct"]) == pytest.approx(10.0, abs=0.01)
+    assert shedding["quantity"] == "St"
+    assert float(shedding["reference"]) == pytest.approx(st_williamson, rel=1e-4)
+    assert float(shedding["reference_difference_pct"]) == pytest.approx(5.0, abs=0.01)
+    assert (float(above["fluid_count_min_pct"]), float(above["fluid_count_max_pct"])) == (
+        -1.0,
+        0.4,
+    )
+    assert [r["averaged_over"] for r in (inside, above, shedding)] == [
+        "t = 15-20",
+        "t = 30-40",
+        "t = 30-60",
+    ]
+    assert inside["commit"] == "0123456"
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    printed = capsys.readouterr().out
+    assert printed.index("Results at D/dx 20") < printed.index("Results at D/dx 10")
+    assert "| 20 | L/D 0.93 (0.91-0.94: in) |" in printed
+    assert "(2.13-2.35: +10.0 %)" in printed
+    assert "(0.1643: +5.0 %)" in printed
+    assert "-1.00 / +0.40 %" in printed
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["run", "--resolution", "7"], ["run", "--resolution", "10", "--re", "20", "55"]],
+)
+def test_run_refuses_a_row_that_is_not_in_the_table_before_running(argv, tmp_path, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        headline.main([*argv, "--store", str(tmp_path), "--runs", str(tmp_path)])
+    assert stopped.value.code == 2
+    assert ("--resolution" if "7" in argv else "--re") in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_every_row_runs_in_the_validation_channel_and_averages_inside_the_run():
+    for (resolution, re), params in headline.ROWS.items():
+        assert (params["resolution"], params["re"]) == (resolution, re)
+        assert {k: params[k] for k in ("upstream", "downstream", "width")} == {
+            "upstream": 10.0,
+            "downstream": 12.0,
+            "width": 20.0,
+        }
+        assert params["average_window"] < params["t_end"]
+        assert params.get("kick", 0.0) == (1.0 if re > 45 else 0.0)
+
+
+def headline_failures(record: dict) -> list[str]:
+    """What a stored D/dx 10 record misses of the references (empty: nothing)."""
+    metrics, re = record.get("metrics") or {}, record["params"]["re"]
+    failures = [] if record["status"] == "ok" else [f"status {record['status']}"]
+    if re in (20.0, 40.0):
+        low, high = headline.wake_band(re)
+        wake = metrics.get("wake_length_over_d")
+        if wake is None or not low * (1 - LD_TOLERANCE) <= wake <= high * (1 + LD_TOLERANCE):
+            failures.append(f"Re {re:g}: L/D {wake} outside {low}-{high} +- {LD_TOLERANCE:.0%}")
+    if re == 100.0:
+        fit, strouhal = headline.williamson(re), metrics.get("strouhal")
+        if strouhal is None or abs(strouhal - fit) > ST_TOLERANCE * fit:
+            failures.append(f"Re 100: St {strouhal} not within {ST_TOLERANCE:.0%} of {fit:.4f}")
+    initial = metrics.get("fluid_particles_initial")
+    for key in ("fluid_particles_min", "fluid_particles_max"):
+        count = metrics.get(key)
+        if initial is None or count is None or abs(count - initial) > FLUID_TOLERANCE * initial:
+            failures.append(f"{key} {count} not within {FLUID_TOLERANCE:.0%} of {initial}")
+    return failures
+
+
+def test_the_reference_check_passes_a_row_inside_the_tolerances_and_names_each_miss():
+    assert headline_failures(_record(40.0, 10, wake=2.35 * (1 + LD_TOLERANCE / 2))) == []
+    missed = _record(100.0, 10, strouhal=headline.williamson(100.0) * 1.04)
+    missed["status"] = "nonfinite"
+    missed["metrics"]["fluid_particles_max"] = 1020
+    failures = headline_failures(missed)
+    assert [f.split()[0] for f in failures] == ["status", "Re", "fluid_particles_max"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("re", [20.0, 40.0, 100.0])
+def test_d_dx_10_headline_rows_meet_the_references(re, tmp_path):
+    """About 20 min for the three rows on a 2-core CPU."""
+    record = headline.run_row(headline.ROWS[10, re], runs=tmp_path / "runs", store=tmp_path)
+    assert headline_failures(record) == []
