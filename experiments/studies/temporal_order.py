@@ -1,0 +1,139 @@
+"""Order of accuracy in time: St, Cd and L/D of the cylinder, the Taylor-Green decay, at fixed
+resolution over halved time steps.
+
+For each case the scene runs at ``cfl`` 0.5, 0.25, 0.125, 0.0625 (everything else fixed) and
+each metric f gets the observed order p = log2((f(4 dt) - f(2 dt)) / (f(2 dt) - f(dt))) from
+the last three steps, the Richardson extrapolation f(0) = f(dt) + (f(dt) - f(2 dt)) / (2^p - 1)
+from the same three, and the error of each run against that extrapolation. Writes
+experiments/results/temporal_order.json (and ``--name``).
+
+    python experiments/studies/temporal_order.py                      # every case
+    python experiments/studies/temporal_order.py --case cylinder-re100 --set viscous_order=1
+    python experiments/studies/temporal_order.py --replot experiments/results/temporal_order.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import subprocess
+import time
+import warnings
+
+import jax
+
+from jaxsph import driver, scenes
+from jaxsph.cli import parse_assignments
+from jaxsph.diagnostics import MeasurementWarning
+
+jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
+
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
+CFLS = (0.5, 0.25, 0.125, 0.0625)
+# D/dx 8 in the default 4 D + 8 D x 10 D channel; Re 100 kicked and averaged over t = 25-45
+# (about 3.5 periods), Re 40 over the settled wake t = 30-40
+CASES = {
+    "cylinder-re100": (
+        "cylinder",
+        {"re": 100, "resolution": 8, "kick": 1.0, "t_end": 45.0, "average_window": 20.0},
+        ("strouhal", "cd_mean", "cl_amplitude"),
+    ),
+    "cylinder-re40": (
+        "cylinder",
+        {"re": 40, "resolution": 8, "t_end": 40.0, "average_window": 10.0},
+        ("wake_length_over_d", "cd_mean"),
+    ),
+    "taylor-green-nx50": (
+        "taylor-green",
+        {"nx": 50},
+        ("u_max_rel_error", "kinetic_energy_rel_error", "velocity_l2_rel_error"),
+    ),
+}
+
+
+def run_case(scene: str, values: dict, names: tuple[str, ...]) -> list[dict]:
+    rows = []
+    for cfl in CFLS:
+        start = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MeasurementWarning)
+            result = driver.simulate(scenes.build(scene, {**values, "cfl": cfl}), throw=False)
+        metrics = result.summary["metrics"]
+        row = {
+            "cfl": cfl,
+            "steps": result.summary["steps"],
+            "status": result.summary["status"][:60],
+            "wall_time_s": round(time.perf_counter() - start, 1),
+            **{name: metrics.get(name) for name in names},
+        }
+        print(json.dumps(row), flush=True)
+        rows.append(row)
+    return rows
+
+
+def observed_order(values: list[float | None]) -> dict:
+    """Order and Richardson extrapolation from the three finest of values at dt halving."""
+    if len(values) < 3 or any(v is None for v in values[-3:]):
+        return {"order": None, "extrapolated": None}
+    coarse, mid, fine = values[-3:]
+    if fine == mid or coarse == mid or (coarse - mid) / (mid - fine) <= 0:
+        return {"order": None, "extrapolated": None}
+    order = math.log2((coarse - mid) / (mid - fine))
+    extrapolated = fine + (fine - mid) / (2**order - 1) if order > 0.2 else None
+    return {"order": round(order, 3), "extrapolated": extrapolated}
+
+
+def summarise(rows: list[dict], names: tuple[str, ...]) -> dict:
+    out = {}
+    for name in names:
+        values = [row[name] for row in rows]
+        fit = observed_order(values)
+        ref = fit["extrapolated"]
+        fit["error_percent"] = [
+            None if ref is None or v is None else round(100 * (v / ref - 1), 3) for v in values
+        ]
+        out[name] = fit
+    return out
+
+
+def print_table(record: dict) -> None:
+    for case, entry in record["cases"].items():
+        print(f"\n{case}  {entry['values']}")
+        for name, fit in entry["orders"].items():
+            values = [row[name] for row in entry["rows"]]
+            shown = ", ".join("-" if v is None else f"{v:.5g}" for v in values)
+            print(
+                f"  {name}: {shown} (cfl {', '.join(map(str, CFLS))}); order {fit['order']}, "
+                f"dt->0 {fit['extrapolated']}, error % {fit['error_percent']}"
+            )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--case", nargs="+", choices=sorted(CASES), default=sorted(CASES))
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--name", default="temporal_order")
+    parser.add_argument("--replot", type=pathlib.Path, help="print the table of a results file")
+    args = parser.parse_args()
+    if args.replot:
+        print_table(json.loads(args.replot.read_text()))
+        return
+    overrides = parse_assignments(args.set)
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    record = {"commit": commit, "overrides": overrides, "cfl": list(CFLS), "cases": {}}
+    for case in args.case:
+        scene, values, names = CASES[case]
+        values = {**values, **overrides}
+        rows = run_case(scene, values, names)
+        record["cases"][case] = {"values": values, "rows": rows, "orders": summarise(rows, names)}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(record, indent=1))
+    print_table(record)
+
+
+if __name__ == "__main__":
+    main()
