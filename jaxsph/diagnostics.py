@@ -293,6 +293,64 @@ def line_sums(probe: LineProbe, position, u_x, volume, fluid):
     return sums[:-1, 0], sums[:-1, 1]
 
 
+@dataclasses.dataclass(frozen=True)
+class ControlVolume:
+    """A ring around a body for the control-volume force: the weight chi(r) of the distance r
+    from ``center`` is 1 inside r = ``inner``, 0 outside r = ``outer``, and the smoothstep
+    1 - 3 s^2 + 2 s^3, s = (r - inner) / (outer - inner), between (continuous gradient)."""
+
+    center: tuple[float, float]
+    inner: float
+    outer: float
+
+    def weight(self, position):
+        """chi and grad chi at ``position`` [N, 2]."""
+        rel = position - jnp.asarray(self.center, position.dtype)[None, :]
+        r2 = jnp.sum(rel**2, axis=-1)
+        # double where: d sqrt / dx is infinite at the centre (no fluid there, but traced)
+        r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
+        s = jnp.clip((r - self.inner) / (self.outer - self.inner), 0.0, 1.0)
+        chi = 1.0 - 3.0 * s**2 + 2.0 * s**3
+        dchi_dr = -6.0 * s * (1.0 - s) / (self.outer - self.inner)
+        return chi, (dchi_dr / r)[:, None] * rel
+
+
+@jax.named_scope("diagnostics")
+def control_volume_force(
+    volume_spec: ControlVolume,
+    position,
+    acceleration,
+    pressure,
+    velocity_gradient,
+    mass,
+    volume,
+    viscosity,
+    fluid,
+):
+    """Force of the fluid on the body inside a ``ControlVolume`` from the momentum the step
+    gives the fluid around it (the weighted control-volume form of the momentum balance,
+    as in the volume-integral force estimators of immersed-boundary methods):
+
+        F = -int chi rho Du/Dt dV + int (p - p_ring) grad chi - tau . grad chi dV,
+
+    with the particles' accelerations of the step for Du/Dt (pressure and viscous, wall terms
+    included), m_i for rho dV, V_i for dV, tau = mu (grad u + grad u^T) and p_ring the
+    volume-weighted mean pressure where grad chi != 0 (int grad chi dV = 0 around a closed
+    body, so the level of p drops out). Sums over the fluid particles; shape [2].
+    """
+    chi, grad_chi = volume_spec.weight(position)
+    chi, grad_chi = jnp.where(fluid, chi, 0.0), jnp.where(fluid[:, None], grad_chi, 0.0)
+    ring = jnp.where(jnp.any(grad_chi != 0, axis=-1), volume, 0.0)
+    p_ring = jnp.sum(ring * pressure) / jnp.maximum(jnp.sum(ring), 1e-300)
+    # mu = rho nu with the particle's own density m / V
+    mu = viscosity * mass / volume
+    strain = velocity_gradient + jnp.swapaxes(velocity_gradient, -1, -2)  # [N, 2, 2]
+    tau_dot = mu[:, None] * jnp.einsum("nab,nb->na", strain, grad_chi)
+    inertia = jnp.sum((chi * mass)[:, None] * acceleration, axis=0)
+    surface = jnp.sum(volume[:, None] * ((pressure - p_ring)[:, None] * grad_chi - tau_dot), 0)
+    return -inertia + surface
+
+
 def line_mean(
     time: Float[ArrayLike, " n"],
     volume_velocity: Float[ArrayLike, "n b"],

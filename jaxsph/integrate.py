@@ -54,7 +54,10 @@ class StepDiagnostics(eqx.Module):
     """Per-step scalars recorded in the time history.
 
     ``force_pressure`` and ``force_viscous`` are the pressure and viscous parts of the force
-    of the fluid on the body ``Config.force_solid`` (zero when there is none).
+    of the fluid on the body ``Config.force_solid`` by momentum exchange with its particles
+    (zero when there is none); ``force_control_volume`` is the force on it from the momentum
+    the step gives the fluid around it (``diagnostics.control_volume_force``; zero without
+    ``Config.force_volume``).
     ``channel_flux_in``, ``channel_flux_out`` and ``channel_momentum`` are the terms of the
     channel's x-momentum balance (``channel_balance``; zero without ``balance_sections``).
     ``wake_volume_velocity`` and ``wake_volume`` are the per-bin sums of ``Config.wake_probe``
@@ -71,6 +74,7 @@ class StepDiagnostics(eqx.Module):
     n_fluid: Array
     force_pressure: Float[Array, " 2"]
     force_viscous: Float[Array, " 2"]
+    force_control_volume: Float[Array, " 2"]
     channel_flux_in: Float[Array, ""]
     channel_flux_out: Float[Array, ""]
     channel_momentum: Float[Array, ""]
@@ -292,7 +296,7 @@ def make_step(config: Config):
         x_new = wrap_periodic(config, jnp.where(moving[:, None], x_new, state.position))
 
         zero2 = jnp.zeros(2, dtype=x_new.dtype)
-        f_pressure, f_viscous = zero2, zero2
+        f_pressure, f_viscous, f_volume = zero2, zero2, zero2
         if config.force_solid is not None:
             wall_j, _, owner = walls
             body_j = wall_j & (owner == config.force_solid)
@@ -304,6 +308,18 @@ def make_step(config: Config):
             )
             f_pressure = body_force(state, exchange, body_j)
             f_viscous = body_force(state, visc_terms, body_j)
+        if config.force_volume is not None:
+            f_volume = diagnostics.control_volume_force(
+                config.force_volume,
+                state.position,
+                accel + a_p,
+                p,
+                jac,
+                state.mass,
+                volume,
+                params.viscosity,
+                fluid,
+            )
 
         density_error = jnp.max(jnp.where(fluid, jnp.abs(rho / params.density - 1.0), 0.0))
         new = State(
@@ -349,6 +365,7 @@ def make_step(config: Config):
             n_fluid=jnp.sum(new.is_fluid).astype(jnp.int32),
             force_pressure=f_pressure,
             force_viscous=f_viscous,
+            force_control_volume=f_volume,
             channel_flux_in=balance[0],
             channel_flux_out=balance[1],
             channel_momentum=balance[2],
@@ -374,6 +391,7 @@ def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
         n_fluid=jnp.sum(state.is_fluid).astype(jnp.int32),
         force_pressure=jnp.zeros(2, dtype=state.time.dtype),
         force_viscous=jnp.zeros(2, dtype=state.time.dtype),
+        force_control_volume=jnp.zeros(2, dtype=state.time.dtype),
         channel_flux_in=zero,
         channel_flux_out=zero,
         channel_momentum=zero,

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float, Int
 
-from jaxsph.diagnostics import LineProbe
+from jaxsph.diagnostics import ControlVolume, LineProbe
 from jaxsph.kernels import AbstractKernel, WendlandC2
 
 if TYPE_CHECKING:  # boundaries imports this module; Config only names these types
@@ -119,6 +119,8 @@ class Config:
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
+        force_volume: the ring around that body of its control-volume force
+            (``diagnostics.control_volume_force``), or None.
         wake_probe: line along which each step records the velocity sums of the time-averaged
             profile (``diagnostics.LineProbe``; the cylinder's centreline), or None.
         rotation_pulse: a transient rotation of one solid's wall particles
@@ -152,6 +154,7 @@ class Config:
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
+    force_volume: ControlVolume | None = None
     wake_probe: LineProbe | None = None
     rotation_pulse: RotationPulse | None = None
     cg_tol: float = 1e-6

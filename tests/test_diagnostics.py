@@ -11,7 +11,9 @@ import pytest
 import jaxsph  # noqa: F401  (enables float64)
 from jaxsph.diagnostics import (
     MIN_PERIODS,
+    ControlVolume,
     LineProbe,
+    control_volume_force,
     lift_envelope,
     lift_spectrum,
     line_mean,
@@ -277,3 +279,38 @@ def test_line_mean_is_the_ratio_of_time_integrals_over_the_window():
     # trapezoidal weights 1/2, 1, 1/2 on t = 1, 2, 3; sample t = 0 lies outside the window
     np.testing.assert_allclose(mean, [(0.5 + 3 + 1) / (0.5 + 2 + 0.5), 2.0 / 1.0])
     assert float(line_mean(time, flux, 0 * occupied, window=2.0)[0]) == 0.0
+
+
+def _lattice_outside_disk(dx, radius=0.5, half=2.0):
+    """Lattice points in [-half, half]^2 outside a disk at the origin, with their volumes."""
+    axis = (np.arange(round(2 * half / dx)) + 0.5) * dx - half
+    x, y = np.meshgrid(axis, axis, indexing="ij")
+    pts = np.stack([x.ravel(), y.ravel()], axis=1)
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) > radius]
+    return jnp.asarray(pts), jnp.full(len(pts), dx * dx)
+
+
+@pytest.mark.parametrize("stokes", [False, True])
+def test_control_volume_force_recovers_the_force_of_an_exact_field(stokes):
+    """Around a disk of radius R: a linear pressure p = p0 + G . x at rest (Du/Dt = -G / rho)
+    exerts -G A on it (A: the body's area, pi R^2 less the lattice's staircase) whatever p0;
+    a uniform shear u = (g y, 0) at rest in the inertia
+    (Du/Dt = 0, tau_xy = mu g) exerts none, since int tau . grad chi dV = -oint tau . n = 0 for
+    a constant stress. The ring's quadrature on a lattice of spacing 0.02 holds both to 5e-4
+    (measured 1.3e-4)."""
+    radius, g, mu = 0.5, np.array([0.3, -0.7]), 0.05
+    pos, vol = _lattice_outside_disk(0.02, radius)
+    fluid = jnp.ones(len(pos), bool)
+    ring = ControlVolume(center=(0.0, 0.0), inner=2 * radius, outer=3 * radius)
+    if stokes:
+        grad_u = jnp.zeros((len(pos), 2, 2)).at[:, 0, 1].set(1.7)  # du_x/dy
+        accel, pressure, expected = jnp.zeros_like(pos), jnp.zeros(len(pos)), np.zeros(2)
+    else:
+        grad_u = jnp.zeros((len(pos), 2, 2))
+        accel = jnp.broadcast_to(-jnp.asarray(g), pos.shape)  # rho = 1
+        pressure = 5.0 + pos @ jnp.asarray(g)
+        # the body the lattice leaves: the square's area less the particles' volume
+        expected = -g * (4.0**2 - float(jnp.sum(vol)))
+    force = control_volume_force(ring, pos, accel, pressure, grad_u, vol, vol, mu, fluid)
+    scale = np.linalg.norm(g) * np.pi * radius**2
+    assert np.abs(np.asarray(force) - expected).max() < 5e-4 * scale

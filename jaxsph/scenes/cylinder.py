@@ -60,11 +60,13 @@ VOID_SHEPARD = 0.5
 REGIME_THRESHOLD = 0.08
 DIAMETER = 1.0
 FORCE_SCALE = 0.5 * 1.0 * 1.0**2 * DIAMETER  # rho U^2 D / 2 with rho = U = 1
+CONTROL_VOLUME = (2.0, 4.0)  # the control-volume force's ring in body radii, where it fits
 SPEED_FACTOR = 1.5  # U_ref = 1.5 U for the advective time-step limit (speed-up past the body)
 OUTPUTS = (
     "cd_mean",
     "cd_pressure_mean",
     "cd_viscous_mean",
+    "cd_control_volume_mean",
     "cl_mean",
     "cl_rms",
     "cl_amplitude",
@@ -236,6 +238,7 @@ def build(values: dict) -> Scene:
         solids=tuple(solids),
         buffers=buffers,
         force_solid=0,
+        force_volume=control_volume(center, radius, width, periodic_y, cutoff, dx),
         rotation_pulse=(
             RotationPulse(
                 solid=0,
@@ -278,6 +281,19 @@ def build(values: dict) -> Scene:
     scene = Scene("cylinder", values, config, params, state, n_steps, limits, None, geometry)
     scene.metrics = functools.partial(metrics, scene=scene)
     return scene
+
+
+def control_volume(center, radius, width, periodic_y, cutoff, dx):
+    """The ring of the control-volume force (``diagnostics.ControlVolume``): ``CONTROL_VOLUME``
+    body radii, its outer edge kept one kernel support clear of the side walls and the inflow
+    buffer, its inner one a support clear of the surface; None where less than 4 dx of ramp
+    would remain (a channel narrower than about 3 D)."""
+    clearance = center[0] if periodic_y else min(center[0], center[1], width - center[1])
+    outer = min(CONTROL_VOLUME[1] * radius, clearance - cutoff)
+    inner = max(radius + cutoff, min(CONTROL_VOLUME[0] * radius, outer - 2 * radius))
+    if outer - inner < 4 * dx:
+        return None
+    return diagnostics.ControlVolume(center=center, inner=inner, outer=outer)
 
 
 def _param_error(name, allowed):
@@ -341,7 +357,7 @@ def outputs(scene: Scene, initial, final, history: dict, params) -> dict[str, ja
     )
     cd = diagnostics.signal_stats(time, cd_p + cd_v, window=window)
     cl_stats = diagnostics.signal_stats(time, cl, window=window)
-    return {
+    out = {
         "cd_mean": cd["mean"],
         "cd_pressure_mean": diagnostics.signal_stats(time, cd_p, window=window)["mean"],
         "cd_viscous_mean": diagnostics.signal_stats(time, cd_v, window=window)["mean"],
@@ -351,6 +367,13 @@ def outputs(scene: Scene, initial, final, history: dict, params) -> dict[str, ja
         "strouhal": diagnostics.strouhal_number(time, cl, window=window),
         "wake_length_over_d": wake_length(time, history, scene.config, window),
     }
+    if "force_control_volume_x" in history:  # histories recorded before it lack it
+        half = max(1, round(0.5 * values["force_filter"] / dt)) if values["force_filter"] else 0
+        cd_cv = diagnostics.running_mean(
+            jnp.asarray(history["force_control_volume_x"]) / FORCE_SCALE, half=half
+        )
+        out["cd_control_volume_mean"] = diagnostics.signal_stats(time, cd_cv, window=window)["mean"]
+    return out
 
 
 def metrics(initial, final, history: dict, *, scene: Scene) -> dict:

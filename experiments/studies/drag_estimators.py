@@ -1,0 +1,107 @@
+"""The cylinder's drag three ways, over a resolution refinement.
+
+For each Re and D/dx this runs the cylinder and records the three estimators of one force:
+``cd_mean`` (momentum exchange of the fluid with the body's particles, the pressure taken
+relative to the body's mean), ``cd_control_volume_mean`` (the momentum the step gives the
+fluid in a ring around the body, ``diagnostics.control_volume_force``) and
+``cd_channel_balance`` (the x-momentum the channel loses between two sections), with L/D or St.
+``--ring INNER OUTER`` (in body radii, repeatable) reruns the finest case with other rings of
+the control volume: in the continuum the force does not depend on it. Writes
+experiments/results/drag_estimators.json (and ``--name``).
+
+    python experiments/studies/drag_estimators.py --re 20 40 --resolution 5 10 15 20 \
+        --set t_end=30 --set average_window=5
+    python experiments/studies/drag_estimators.py --re 20 --resolution 5 --ring 1.5 2.5 \
+        --ring 3 5 --set t_end=20 --set average_window=5
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import subprocess
+import time
+import warnings
+
+import jax
+
+from jaxsph import diagnostics, driver, scenes
+from jaxsph.cli import parse_assignments
+from jaxsph.diagnostics import MeasurementWarning
+
+jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
+
+RESULTS = pathlib.Path(__file__).parents[1] / "results"
+KEYS = (
+    "cd_mean",
+    "cd_control_volume_mean",
+    "cd_channel_balance",
+    "cd_pressure_mean",
+    "cd_viscous_mean",
+    "wake_length_over_d",
+    "strouhal",
+    "fluid_count_drift",
+)
+
+
+def run(values: dict, ring: tuple[float, float] | None = None) -> dict:
+    start = time.perf_counter()
+    scene = scenes.build("cylinder", values)
+    if ring is not None:
+        radius = scene.geometry["radius"]
+        volume = dataclasses.replace(
+            scene.config.force_volume, inner=ring[0] * radius, outer=ring[1] * radius
+        )
+        scene = dataclasses.replace(
+            scene, config=dataclasses.replace(scene.config, force_volume=volume)
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeasurementWarning)
+        result = driver.simulate(scene, throw=False)
+    metrics = result.summary["metrics"]
+    return {
+        "re": values["re"],
+        "resolution": values["resolution"],
+        "ring": [v / scene.geometry["radius"] for v in _ring(scene)],
+        "status": result.summary["status"][:60],
+        "particles": result.summary["particles"],
+        "wall_time_s": round(time.perf_counter() - start, 1),
+        **{k: metrics.get(k) for k in KEYS},
+    }
+
+
+def _ring(scene) -> tuple[float, float]:
+    volume: diagnostics.ControlVolume = scene.config.force_volume
+    return volume.inner, volume.outer
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--re", type=float, nargs="+", default=[20.0, 40.0])
+    parser.add_argument("--resolution", type=int, nargs="+", default=[5, 10])
+    parser.add_argument("--ring", type=float, nargs=2, action="append", metavar=("IN", "OUT"))
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    parser.add_argument("--name", default="drag_estimators")
+    args = parser.parse_args()
+    overrides = parse_assignments(args.set)
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    rows = []
+    for re in args.re:
+        for resolution in args.resolution:
+            rows.append(run({**overrides, "re": re, "resolution": resolution}))
+            print(json.dumps(rows[-1]), flush=True)
+        for ring in args.ring or []:
+            values = {**overrides, "re": re, "resolution": max(args.resolution)}
+            rows.append(run(values, tuple(ring)))
+            print(json.dumps(rows[-1]), flush=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    record = {"commit": commit, "overrides": overrides, "rows": rows}
+    (RESULTS / f"{args.name}.json").write_text(json.dumps(record, indent=1))
+
+
+if __name__ == "__main__":
+    main()
