@@ -367,7 +367,8 @@ def outputs(scene: Scene, initial, final, history: dict, params) -> dict[str, ja
         "strouhal": diagnostics.strouhal_number(time, cl, window=window),
         "wake_length_over_d": wake_length(time, history, scene.config, window),
     }
-    if "force_control_volume_x" in history:  # histories recorded before it lack it
+    # no ring in a channel too narrow for one; histories recorded before it lack the series
+    if scene.config.force_volume is not None and "force_control_volume_x" in history:
         half = max(1, round(0.5 * values["force_filter"] / dt)) if values["force_filter"] else 0
         cd_cv = diagnostics.running_mean(
             jnp.asarray(history["force_control_volume_x"]) / FORCE_SCALE, half=half
