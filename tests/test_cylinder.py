@@ -450,3 +450,30 @@ def test_landau_fit_recovers_the_growth_rate_and_landau_constant():
     assert fit["t_start"] < fit["t_end"] < 70.0  # the growth phase, not the saturation
     with pytest.raises(ValueError, match="fewer than 3 samples"):
         diagnostics.landau_fit(history["time"], envelope, 0.5, 0.6)
+
+
+@pytest.mark.parametrize(
+    ("values", "has_ring"),
+    [
+        ({}, True),
+        ({"width": 4.1, "upstream": 2.0, "center_offset": -0.05, "sides": "no_slip"}, True),
+        ({"width": 2.2, "resolution": 20}, True),
+        ({"sides": "periodic", "width": 3.0}, True),
+        ({"width": 2.0, "resolution": 10}, False),  # 0.74 D outer edge, 0.76 D inner
+        ({"upstream": 1.5, "resolution": 5}, False),  # 0.98 D outer edge, 1.02 D inner
+    ],
+)
+def test_control_volume_ring_stays_clear_of_walls_inflow_and_surface(values, has_ring):
+    """The control-volume drag's ring keeps a kernel support from the body's surface, the side
+    walls and the inflow buffer, and is dropped where less than 4 dx of ramp would remain."""
+    scene = scenes.build("cylinder", values)
+    ring, geometry, cutoff = scene.config.force_volume, scene.geometry, scene.config.cutoff
+    (xc, yc), radius = geometry["center"], geometry["radius"]
+    walls = [xc] if values.get("sides") == "periodic" else [xc, yc, geometry["width"] - yc]
+    assert (ring is not None) == has_ring
+    if ring is None:
+        assert min(walls) - cutoff - (radius + cutoff) < 4 * scene.config.dx
+        return
+    assert ring.inner >= radius + cutoff - 1e-12
+    assert ring.outer <= min(walls) - cutoff + 1e-12
+    assert ring.outer - ring.inner >= 4 * scene.config.dx
