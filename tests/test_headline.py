@@ -14,9 +14,9 @@ headline = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(headline)
 
 # L/D at Re 20 and 40 may lie this far (relative) outside the band of wake_length.csv: D/dx 10
-# resolves the bubble's shear layers with a few spacings; provisional, to be set from the
-# measured D/dx 10 rows
-LD_TOLERANCE = 0.08
+# reads the bubbles long, Re 20 2.8 % and Re 40 6.9 % past the band's upper edge
+# (docs/validation/cylinder.md, "Results at D/dx 10"), and single runs scatter by 1-2 %
+LD_TOLERANCE = 0.10
 ST_TOLERANCE = 0.03  # St at Re 100 against Williamson's fit, relative
 FLUID_TOLERANCE = 0.01  # the fluid count's lowest and highest, relative to the initial count
 

@@ -199,6 +199,8 @@ COLUMNS = [
     "cd_mean",
     "cd_pressure_mean",
     "cd_viscous_mean",
+    "cd_control_volume_mean",
+    "cd_channel_balance",
     "cl_amplitude",
     "fluid_count_min_pct",
     "fluid_count_max_pct",
@@ -269,6 +271,8 @@ def headline_row(record: dict) -> dict:
         "cd_mean",
         "cd_pressure_mean",
         "cd_viscous_mean",
+        "cd_control_volume_mean",
+        "cd_channel_balance",
         "cl_amplitude",
     ):
         row[key] = _num(metrics.get(key))
@@ -293,11 +297,12 @@ def _markdown_row(row: dict) -> str:
     def fmt(key, spec):
         return "-" if row[key] is None else format(row[key], spec)
 
-    cd = f"{fmt('cd_mean', '.2f')} ({fmt('cd_pressure_mean', '.2f')} + "
-    cd += f"{fmt('cd_viscous_mean', '.2f')})"
+    cd = f"{fmt('cd_mean', '.3f')} ({fmt('cd_pressure_mean', '.3f')} + "
+    cd += f"{fmt('cd_viscous_mean', '.3f')})"
+    others = f"{fmt('cd_control_volume_mean', '.3f')} / {fmt('cd_channel_balance', '.3f')}"
     fluid = f"{fmt('fluid_count_min_pct', '+.2f')} / {fmt('fluid_count_max_pct', '+.2f')} %"
     return (
-        f"| {row['re']:g} | {cell} | {cd} | {fmt('cl_amplitude', '.2g')} | {fluid} | "
+        f"| {row['re']:g} | {cell} | {cd} | {others} | {fmt('cl_amplitude', '.3f')} | {fluid} | "
         f"{row['averaged_over']} |"
     )
 
@@ -311,9 +316,9 @@ def markdown(rows: list[dict]) -> str:
         out += [
             f"Results at D/dx {resolution}:",
             "",
-            "| Re | L/D (band) or St (Williamson) | Cd (pressure + viscous) | Cl amplitude "
-            "| fluid count | averaged over |",
-            "|---|---|---|---|---|---|",
+            "| Re | L/D (band) or St (Williamson) | Cd (pressure + viscous) "
+            "| Cd control volume / channel balance | Cl amplitude | fluid count | averaged over |",
+            "|---|---|---|---|---|---|---|",
             *map(_markdown_row, sel),
             "",
         ]
