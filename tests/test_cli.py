@@ -613,16 +613,21 @@ def test_ctrl_c_ends_a_run_with_a_line_a_summary_and_a_checkpoint_that_resumes(t
     one line on stderr, summary.json with status "interrupted" and the step reached, a
     checkpoint there; ``--resume`` then ends bit-identical to an uninterrupted run, history
     and snapshots included."""
-    # 1,970 steps in 20 chunks: long enough after the first snapshot that the signal lands
-    # mid-run even when the test process is descheduled for seconds on a loaded machine
-    argv = ["run", TGV, "--set", "nx=16", "--set", "t_end=40", "--quiet"]
+    argv = ["run", TGV, "--set", "nx=16", "--set", "t_end=10", "--quiet"]  # 493 steps, 20 chunks
     out_dir = tmp_path / "stopped"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "jaxsph", *argv, "--out", str(out_dir)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    # a suite started in the background inherits SIGINT ignored, and so would the run (which
+    # then rightly keeps ignoring it): with a handler installed here the child starts with the
+    # default disposition (exec resets caught signals, not ignored ones)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "jaxsph", *argv, "--out", str(out_dir)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        signal.signal(signal.SIGINT, previous)
     try:
         deadline = time.monotonic() + 120
         while not (out_dir / "snapshots" / "snap_000001.h5").exists():
@@ -640,9 +645,9 @@ def test_ctrl_c_ends_a_run_with_a_line_a_summary_and_a_checkpoint_that_resumes(t
     summary = json.loads((out_dir / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["metrics"] == {}
     step = summary["steps"]
-    assert 0 < step < 1970
+    assert 0 < step < 493
     assert line == (
-        f"jaxsph: interrupted at step {step} of 1970, t = {summary['t_end']:.6g}; output kept "
+        f"jaxsph: interrupted at step {step} of 493, t = {summary['t_end']:.6g}; output kept "
         f"in {out_dir}; the same command with --resume {out_dir} continues"
     )
     assert (out_dir / "checkpoints" / f"checkpoint_{step:08d}.h5").is_file()
