@@ -185,6 +185,17 @@ def band_difference_pct(value: float, low: float, high: float) -> float:
 
 # ---- the table ----------------------------------------------------------------------------
 
+# the summary metrics the CSV carries, rounded (``headline_row``)
+METRICS = (
+    "wake_length_over_d",
+    "strouhal",
+    "cd_mean",
+    "cd_pressure_mean",
+    "cd_viscous_mean",
+    "cd_control_volume_mean",
+    "cd_channel_balance",
+    "cl_amplitude",
+)
 COLUMNS = [
     "re",
     "resolution",
@@ -194,14 +205,7 @@ COLUMNS = [
     "value",
     "reference",
     "reference_difference_pct",
-    "wake_length_over_d",
-    "strouhal",
-    "cd_mean",
-    "cd_pressure_mean",
-    "cd_viscous_mean",
-    "cd_control_volume_mean",
-    "cd_channel_balance",
-    "cl_amplitude",
+    *METRICS,
     "fluid_count_min_pct",
     "fluid_count_max_pct",
     "averaged_over",
@@ -265,16 +269,7 @@ def headline_row(record: dict) -> dict:
     for key in ("re", *CHANNEL):  # 20, not 20.0
         value = float(row[key])
         row[key] = int(value) if value.is_integer() else value
-    for key in (
-        "wake_length_over_d",
-        "strouhal",
-        "cd_mean",
-        "cd_pressure_mean",
-        "cd_viscous_mean",
-        "cd_control_volume_mean",
-        "cd_channel_balance",
-        "cl_amplitude",
-    ):
+    for key in METRICS:
         row[key] = _num(metrics.get(key))
     return {key: row.get(key) for key in COLUMNS}
 

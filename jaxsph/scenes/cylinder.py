@@ -302,6 +302,13 @@ def _param_error(name, allowed):
     )
 
 
+def force_smoother(force_filter: float, dt: float):
+    """The centred running mean of width ``force_filter`` (in D/U) over samples ``dt`` apart
+    that smooths every force series (``force_coefficients``); 0 leaves a series as it is."""
+    half = max(1, round(0.5 * force_filter / dt)) if force_filter > 0 else 0
+    return functools.partial(diagnostics.running_mean, half=half)
+
+
 def force_coefficients(history: dict, *, dt: float, force_filter: float, scale: float):
     """(Cd pressure, Cd viscous, Cl) series from the per-step forces, filtered.
 
@@ -312,8 +319,7 @@ def force_coefficients(history: dict, *, dt: float, force_filter: float, scale: 
     sin(pi f w) / (pi f w): 0.96 at St = 0.165 (Re 100), which ``cl_rms`` and
     ``cl_amplitude`` include. jax.numpy throughout (``jaxsph.sensitivity`` differentiates it).
     """
-    half = max(1, round(0.5 * force_filter / dt)) if force_filter > 0 else 0
-    smooth = functools.partial(diagnostics.running_mean, half=half)
+    smooth = force_smoother(force_filter, dt)
     cd_p = smooth(jnp.asarray(history["force_pressure_x"]) / scale)
     cd_v = smooth(jnp.asarray(history["force_viscous_x"]) / scale)
     lift = jnp.asarray(history["force_pressure_y"]) + jnp.asarray(history["force_viscous_y"])
@@ -369,10 +375,8 @@ def outputs(scene: Scene, initial, final, history: dict, params) -> dict[str, ja
     }
     # no ring in a channel too narrow for one; histories recorded before it lack the series
     if scene.config.force_volume is not None and "force_control_volume_x" in history:
-        half = max(1, round(0.5 * values["force_filter"] / dt)) if values["force_filter"] else 0
-        cd_cv = diagnostics.running_mean(
-            jnp.asarray(history["force_control_volume_x"]) / FORCE_SCALE, half=half
-        )
+        smooth = force_smoother(values["force_filter"], dt)
+        cd_cv = smooth(jnp.asarray(history["force_control_volume_x"]) / FORCE_SCALE)
         out["cd_control_volume_mean"] = diagnostics.signal_stats(time, cd_cv, window=window)["mean"]
     return out
 
