@@ -212,6 +212,9 @@ class ChannelBuffers:
         ramp_time: the inflow speed rises as U (1 - cos(pi t / ramp_time)) / 2 up to it.
         balance_sections: x of the two sections of the channel's x-momentum balance
             (``channel_balance``), or None: not recorded.
+        fluid_particles: the fluid count of the channel at rest (its lattice sites between
+            the buffers), the mass budget that ``relaxation_density`` holds; None: the
+            density relaxation targets rho0.
     """
 
     inflow_start: float
@@ -223,6 +226,7 @@ class ChannelBuffers:
     profile: str = "uniform"
     ramp_time: float = 1.0
     balance_sections: tuple[float, float] | None = None
+    fluid_particles: int | None = None
 
     def ramp(self, t: Array) -> Array:
         """Smooth start factor (1 - cos(pi t / ramp_time)) / 2, then 1."""
@@ -428,6 +432,39 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
         id=ids.astype(jnp.int32),
         next_id=(state.next_id + jnp.sum(take)).astype(jnp.int32),
     )
+
+
+def fluid_content(buffers: ChannelBuffers, state: State, dx: float) -> Float[Array, ""]:
+    """The particles between the buffers, ``x`` in [inflow_end, outflow_start), each counted by
+    the part of its lattice cell (width dx) inside: a column crossing a buffer's end moves into
+    the count continuously, where the raw fluid count jumps by a whole column."""
+    x = state.position[:, 0]
+    inside = jnp.clip((x - buffers.inflow_end) / dx + 0.5, 0.0, 1.0) * jnp.clip(
+        (buffers.outflow_start - x) / dx + 0.5, 0.0, 1.0
+    )
+    return jnp.sum(jnp.where(state.active & ~state.is_wall, inside, 0.0))
+
+
+def relaxation_density(
+    config: Config, state: State, density: Float[Array, " n"], params: Params
+) -> Float[Array, ""]:
+    """The density that the PPE's relaxation term ``alpha (rho_ref - rho_i) / dt^2`` holds.
+
+    rho0 in closed and periodic boxes, where the solve removes the source's mean and the term
+    only evens out the density. In a channel with buffers, the fluid's mean summation density
+    scaled by the mass budget, ``rho_ref = <rho> N0 / N`` (N the ``fluid_content``, N0
+    ``ChannelBuffers.fluid_particles``). The summation density of a disordered arrangement
+    exceeds that of the lattice at the same number of particles (by 0.3-0.6 %), so relaxing to
+    rho0 lets the channel lose that much fluid; relaxing to rho_ref holds the count
+    (docs/validation/reliability.md, "The cylinder channel's fluid budget").
+    """
+    buffers = config.buffers
+    if buffers is None or buffers.fluid_particles is None:
+        return params.density
+    fluid = state.is_fluid
+    mean = jnp.sum(jnp.where(fluid, density, 0.0)) / jnp.maximum(jnp.sum(fluid), 1)
+    content = fluid_content(buffers, state, config.dx)
+    return mean * buffers.fluid_particles / jnp.maximum(content, 1.0)
 
 
 @jax.named_scope("diagnostics")

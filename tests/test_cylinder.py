@@ -477,3 +477,72 @@ def test_control_volume_ring_stays_clear_of_walls_inflow_and_surface(values, has
     assert ring.inner >= radius + cutoff - 1e-12
     assert ring.outer <= min(walls) - cutoff + 1e-12
     assert ring.outer - ring.inner >= 4 * scene.config.dx
+
+
+def test_fluid_content_stays_put_while_lattice_columns_cross_the_buffer_ends(small):
+    """Moving the channel's whole lattice (fluid and buffers) by s in [0, dx] along x carries a
+    column across each buffer end: the raw fluid count jumps by a column, ``fluid_content``
+    (each particle counted by the part of its cell between the buffers) stays at N0."""
+    buffers, dx = small.config.buffers, small.config.dx
+    kind = np.asarray(small.state.kind)
+    assert buffers.fluid_particles == np.sum(kind == Kind.FLUID)
+    lattice = jnp.asarray((kind != Kind.WALL) & (kind != Kind.INACTIVE))
+    counts = set()
+    for s in np.linspace(0.0, 1.0, 9) * dx:
+        x = small.state.position.at[:, 0].add(jnp.where(lattice, s, 0.0))
+        moved = eqx.tree_at(lambda st: st.position, small.state, x)
+        content = float(boundaries.fluid_content(buffers, moved, dx))
+        assert content == pytest.approx(buffers.fluid_particles, abs=1e-9)
+        inside = (np.asarray(x[:, 0]) >= buffers.inflow_end) & (
+            np.asarray(x[:, 0]) < buffers.outflow_start
+        )
+        counts.add(int(np.sum(inside & np.asarray(lattice))))
+    assert len(counts) > 1  # the raw count did jump
+
+
+def test_density_relaxation_holds_the_mass_budget_not_rho0(small):
+    """In a channel the relaxation targets the fluid's mean density times N0 / N: zero net
+    source at the budget whatever the mean, a compression of the remaining fluid after a loss;
+    without buffers the target is rho0."""
+    state, params = small.state, small.params
+    rho = jnp.full(state.kind.shape, 1.006)  # a disordered fluid's mean, above the lattice's
+    target = boundaries.relaxation_density(small.config, state, rho, params)
+    assert float(target) == pytest.approx(1.006, rel=1e-12)
+    fluid = np.flatnonzero(np.asarray(state.kind) == Kind.FLUID)
+    lost = state.kind.at[fluid[:20]].set(Kind.INACTIVE)  # 20 particles gone from the channel
+    thinner = eqx.tree_at(lambda s: s.kind, state, lost)
+    n0 = small.config.buffers.fluid_particles
+    target = boundaries.relaxation_density(small.config, thinner, rho, params)
+    assert float(target) == pytest.approx(1.006 * n0 / (n0 - 20), rel=1e-12)
+    tgv = scenes.build("taylor-green", {"nx": 8})
+    assert float(boundaries.relaxation_density(tgv.config, tgv.state, rho[:1], tgv.params)) == 1.0
+
+
+@pytest.mark.integration
+@pytest.mark.filterwarnings("ignore::jaxsph.diagnostics.MeasurementWarning")  # St from 10 D/U
+def test_confined_channel_holds_its_fluid_count_with_density_relaxation():
+    """A channel 4.1 D wide (blockage 0.24) with no-slip sides and parabolic inflow at Re 100,
+    D/dx 5, over 10 D/U: the divergence-free projection (alpha 0) loses over 4 % of the fluid
+    as it passes the body, the default relaxation holds the count within 1 %
+    (docs/validation/reliability.md, "The cylinder channel's fluid budget")."""
+    confined = {
+        "resolution": 5,
+        "width": 4.1,
+        "upstream": 2.0,
+        "downstream": 8.0,
+        "center_offset": -0.05,
+        "inflow_profile": "parabolic",
+        "sides": "no_slip",
+        "re": 100.0,
+        "t_end": 10.0,
+        "snapshots": 0,
+        "fluid_tolerance": 0.0,
+    }
+    drift = {}
+    for alpha in (0.0, None):
+        values = confined if alpha is None else confined | {"alpha": alpha}
+        result = driver.simulate(scenes.build("cylinder", values))
+        drift[alpha] = result.summary["metrics"]["fluid_count_drift"]
+    print(f"fluid count drift: alpha 0 {drift[0.0]:+.4f}, default {drift[None]:+.4f}")
+    assert drift[0.0] < -0.04
+    assert abs(drift[None]) < 0.01

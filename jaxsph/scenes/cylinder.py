@@ -95,6 +95,10 @@ def parameters() -> tuple[Parameter, ...]:
             # the second-order transfer removes the shifting anti-diffusion that lengthened the
             # steady wake at the default cfl (docs/validation/cylinder.md, "Tried and not kept")
             shifting_order=2,
+            # density relaxation holds the channel's fluid count; the divergence-free
+            # projection alone lets a confined channel lose up to 8 % of it
+            # (docs/validation/reliability.md, "The cylinder channel's fluid budget")
+            alpha=0.1,
         )
         if p.name != "nx"
     ]
@@ -227,6 +231,7 @@ def build(values: dict) -> Scene:
             min(1.0, 0.5 * (center[0] - radius)),
             length - min(1.0, 0.5 * (length - center[0] - radius)),
         ),
+        fluid_particles=int(np.sum(kinds == Kind.FLUID)),
     )
     config = make_config(
         values,
