@@ -1,13 +1,14 @@
 """Fluid budget of the cylinder channel: how far the fluid count strays from its initial value.
 
-Runs the cylinder scene for each combination of ``inflow_profile`` x ``sides`` x Re x ``alpha``
-(the PPE's density relaxation) in a confined channel (by default width 4.1 D, upstream 2 D,
-downstream 8 D, centre 0.05 D below the centreline, D/dx 5) and records, relative to the
-initial fluid count N0: the lowest, highest and final raw count, and ``fluid_count_drift``,
-the 1-D/U running mean farthest from N0 (``cylinder.fluid_budget``). Writes
-experiments/results/fluid_budget.json.
+Runs the cylinder scene for each combination of D/dx x ``inflow_profile`` x ``sides`` x Re x
+``alpha`` (the PPE's density relaxation; default: the scene's) in a confined channel (width
+4.1 D, upstream 2 D, downstream 8 D, centre 0.05 D below the centreline, 100 D/U) and records,
+relative to the initial fluid count N0: the lowest, highest and final raw count, and
+``fluid_count_drift``, the 1-D/U running mean farthest from N0 (``cylinder.fluid_budget``).
+Writes experiments/results/fluid_budget.json (``--out``).
 
-    python experiments/studies/fluid_budget.py                       # the confined matrix
+    python experiments/studies/fluid_budget.py                       # D/dx 5, Re 20 100 200
+    python experiments/studies/fluid_budget.py --resolution 10 --re 100
     python experiments/studies/fluid_budget.py --alpha 0 --re 40 --set width=10 --set upstream=4
 """
 
@@ -36,8 +37,8 @@ CONFINED = {
     "upstream": 2.0,
     "downstream": 8.0,
     "center_offset": -0.05,
-    "resolution": 5,
-    "t_end": 40.0,
+    "t_end": 100.0,
+    "snapshots": 0,
 }
 
 
@@ -55,7 +56,8 @@ def budget_row(overrides: dict) -> dict:
         return round(100.0 * (float(n) / n0 - 1.0), 2)
 
     return {
-        **{k: overrides[k] for k in ("inflow_profile", "sides", "re", "alpha")},
+        **{k: overrides[k] for k in ("resolution", "inflow_profile", "sides", "re")},
+        "alpha": result.summary["params"]["alpha"],
         "status": result.summary["status"][:60],
         "n0": n0,
         "min_pct": percent(count.min()),
@@ -74,16 +76,24 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="K=V")
     parser.add_argument("--profiles", nargs="+", default=["uniform", "parabolic"])
     parser.add_argument("--sides", nargs="+", default=["free_slip", "no_slip", "periodic"])
-    parser.add_argument("--re", nargs="+", type=float, default=[20.0, 100.0])
-    parser.add_argument("--alpha", nargs="+", type=float, default=[0.0, 0.05])
+    parser.add_argument("--resolution", nargs="+", type=int, default=[5])
+    parser.add_argument("--re", nargs="+", type=float, default=[20.0, 100.0, 200.0])
+    parser.add_argument("--alpha", nargs="+", type=float, default=[None])
     parser.add_argument("--out", default=str(RESULTS / "fluid_budget.json"))
     args = parser.parse_args()
     base = CONFINED | parse_assignments(args.set)
     rows = []
-    for profile, sides, re, alpha in itertools.product(
-        args.profiles, args.sides, args.re, args.alpha
+    for resolution, profile, sides, re, alpha in itertools.product(
+        args.resolution, args.profiles, args.sides, args.re, args.alpha
     ):
-        overrides = base | {"inflow_profile": profile, "sides": sides, "re": re, "alpha": alpha}
+        overrides = base | {
+            "resolution": resolution,
+            "inflow_profile": profile,
+            "sides": sides,
+            "re": re,
+        }
+        if alpha is not None:
+            overrides["alpha"] = alpha
         rows.append(budget_row(overrides))
         print(json.dumps(rows[-1]), flush=True)
     commit = subprocess.run(
