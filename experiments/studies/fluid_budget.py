@@ -5,11 +5,14 @@ Runs the cylinder scene for each combination of D/dx x ``inflow_profile`` x ``si
 4.1 D, upstream 2 D, downstream 8 D, centre 0.05 D below the centreline, 100 D/U) and records,
 relative to the initial fluid count N0: the lowest, highest and final raw count, and
 ``fluid_count_drift``, the 1-D/U running mean farthest from N0 (``cylinder.fluid_budget``).
-Writes experiments/results/fluid_budget.json (``--out``).
+Writes experiments/results/fluid_budget.json (``--out``); ``--table FILE ...`` prints the
+markdown matrix of docs/validation/reliability.md from stored files instead (the stored ones:
+docs/figures/fluid_budget/*.json).
 
     python experiments/studies/fluid_budget.py                       # D/dx 5, Re 20 100 200
     python experiments/studies/fluid_budget.py --resolution 10 --re 100
     python experiments/studies/fluid_budget.py --alpha 0 --re 40 --set width=10 --set upstream=4
+    python experiments/studies/fluid_budget.py --table docs/figures/fluid_budget/*.json
 """
 
 from __future__ import annotations
@@ -71,6 +74,43 @@ def budget_row(overrides: dict) -> dict:
     }
 
 
+def markdown(files: list[pathlib.Path]) -> str:
+    """One line per (inflow, sides, Re, alpha) with min / max / final and the drift per D/dx."""
+    stored = [json.loads(pathlib.Path(f).read_text()) for f in files]
+    rows = [row for data in stored for row in data["rows"]]
+    resolutions = sorted({row["resolution"] for row in rows})
+    cases = sorted(
+        {(r["inflow_profile"], r["sides"], r["re"], r["alpha"]) for r in rows},
+        key=lambda c: (c[3], c[0] != "uniform", c[1], c[2]),
+    )
+    header = ["inflow", "sides", "Re", "alpha"]
+    for n in resolutions:
+        header += [f"D/dx {n}: min / max / final", "drift"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for case in cases:
+        cells = [case[0], case[1].replace("_", "-"), f"{case[2]:g}", f"{case[3]:g}"]
+        for n in resolutions:
+            match = [
+                r
+                for r in rows
+                if (r["resolution"], r["inflow_profile"], r["sides"], r["re"], r["alpha"])
+                == (n, *case)
+            ]
+            if not match:
+                cells += ["", ""]
+                continue
+            r = match[0]
+            cells.append(f"{r['min_pct']:+.2f} / {r['max_pct']:+.2f} / {r['final_pct']:+.2f}")
+            cells.append("-" if r["drift_1du_pct"] is None else f"{r['drift_1du_pct']:+.2f}")
+            if not r["status"].startswith("ok"):
+                cells[-1] += f" ({r['status']})"
+        lines.append("| " + " | ".join(cells) + " |")
+    commits = sorted({data["commit"] for data in stored})
+    lines.append("")
+    lines.append(f"Counts in % of N0; commit {', '.join(commits)}.")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="K=V")
@@ -80,7 +120,11 @@ def main() -> None:
     parser.add_argument("--re", nargs="+", type=float, default=[20.0, 100.0, 200.0])
     parser.add_argument("--alpha", nargs="+", type=float, default=[None])
     parser.add_argument("--out", default=str(RESULTS / "fluid_budget.json"))
+    parser.add_argument("--table", nargs="+", type=pathlib.Path, metavar="FILE")
     args = parser.parse_args()
+    if args.table:
+        print(markdown(args.table))
+        return
     base = CONFINED | parse_assignments(args.set)
     rows = []
     for resolution, profile, sides, re, alpha in itertools.product(

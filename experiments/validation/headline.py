@@ -101,7 +101,10 @@ QUICK = {
 
 def command(params: dict, out_dir: pathlib.Path | str, checkpoint_every: int) -> str:
     """The ``jaxsph run cylinder`` command line that runs ``params`` into ``out_dir``."""
-    sets = " ".join(f"--set {k}={v:g}" for k, v in params.items())
+    sets = " ".join(
+        f"--set {k}={v:g}" if isinstance(v, (int, float)) else f"--set {k}={v}"
+        for k, v in params.items()
+    )
     return f"jaxsph run cylinder {sets} --checkpoint-every {checkpoint_every} --out {out_dir}"
 
 
