@@ -213,8 +213,9 @@ class ChannelBuffers:
         balance_sections: x of the two sections of the channel's x-momentum balance
             (``channel_balance``), or None: not recorded.
         fluid_particles: the fluid count of the channel at rest (its lattice sites between
-            the buffers), the mass budget that ``relaxation_density`` holds; None: the
-            density relaxation targets rho0.
+            the buffers), the budget that ``budget_source`` holds.
+        budget_relaxation: the fraction of the count's deficit that ``budget_source``
+            compresses back per step (0: none).
     """
 
     inflow_start: float
@@ -226,7 +227,8 @@ class ChannelBuffers:
     profile: str = "uniform"
     ramp_time: float = 1.0
     balance_sections: tuple[float, float] | None = None
-    fluid_particles: int | None = None
+    fluid_particles: int = 0
+    budget_relaxation: float = 0.0
 
     def ramp(self, t: Array) -> Array:
         """Smooth start factor (1 - cos(pi t / ramp_time)) / 2, then 1."""
@@ -445,26 +447,23 @@ def fluid_content(buffers: ChannelBuffers, state: State, dx: float) -> Float[Arr
     return jnp.sum(jnp.where(state.active & ~state.is_wall, inside, 0.0))
 
 
-def relaxation_density(
-    config: Config, state: State, density: Float[Array, " n"], params: Params
-) -> Float[Array, ""]:
-    """The density that the PPE's relaxation term ``alpha (rho_ref - rho_i) / dt^2`` holds.
+def budget_source(buffers: ChannelBuffers, state: State, params: Params, dx: float):
+    """The PPE source that holds a channel's fluid count: uniform over the fluid,
+    ``beta rho0 (N0 / N - 1) / dt^2`` with beta ``ChannelBuffers.budget_relaxation``, N the
+    ``fluid_content`` and N0 ``ChannelBuffers.fluid_particles``.
 
-    rho0 in closed and periodic boxes, where the solve removes the source's mean and the term
-    only evens out the density. In a channel with buffers, the fluid's mean summation density
-    scaled by the mass budget, ``rho_ref = <rho> N0 / N`` (N the ``fluid_content``, N0
-    ``ChannelBuffers.fluid_particles``). The summation density of a disordered arrangement
-    exceeds that of the lattice at the same number of particles (by 0.3-0.6 %), so relaxing to
-    rho0 lets the channel lose that much fluid; relaxing to rho_ref holds the count
-    (docs/validation/reliability.md, "The cylinder channel's fluid budget").
+    It is the mean part of the density-relaxation term of stabilised ISPH (seed Eq. 1) with
+    the count as its measure: each step compresses the fluid by about a fraction beta of its
+    count's deficit, or expands it by beta of a surplus. Without it the divergence-free solve
+    lets a confined channel lose up to 8 % of its fluid; the seed's per-particle term (``alpha``)
+    also holds the count, but it evens out the summation density, which differs between the
+    lattice and the disordered fluid of a wake at the same particle count, and lengthens steady
+    wakes by 4-7 % at D/dx 10; this term leaves them as they are (docs/validation/
+    reliability.md, "The cylinder channel's fluid budget").
     """
-    buffers = config.buffers
-    if buffers is None or buffers.fluid_particles is None:
-        return params.density
-    fluid = state.is_fluid
-    mean = jnp.sum(jnp.where(fluid, density, 0.0)) / jnp.maximum(jnp.sum(fluid), 1)
-    content = fluid_content(buffers, state, config.dx)
-    return mean * buffers.fluid_particles / jnp.maximum(content, 1.0)
+    content = fluid_content(buffers, state, dx)
+    deficit = buffers.fluid_particles / jnp.maximum(content, 1.0) - 1.0
+    return buffers.budget_relaxation * params.density * deficit / params.dt**2
 
 
 @jax.named_scope("diagnostics")

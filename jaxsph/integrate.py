@@ -11,9 +11,9 @@ velocities, free-slip walls the tangential velocity of the fluid around them):
    which removes the O(nu k^2 dt) over-damping of the Euler step (docs/validation/cylinder.md,
    "Order in time");
 2. pressure (seed Eq. 1) at x^{n+1/2}:
-   ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho_ref - rho)/dt^2``
-   (rho_ref = rho0, or in a channel the density that holds its fluid count:
-   ``boundaries.relaxation_density``);
+   ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``,
+   in a channel plus the uniform source that holds its fluid count
+   (``boundaries.budget_source``);
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
 4. optional particle shifting (Xu et al. 2009) of the fluid at x^{n+1/2} with the Taylor
    transfer of u^{n+1} and p^{n+1} (to second order in u when ``Config.shifting_order`` is
@@ -261,12 +261,13 @@ def make_step(config: Config):
         jac = operators.difference_gradient(pairs, state.velocity, volume, correction)
         div = operators.divergence(pairs, u_star, volume, correction)
         strain = jnp.einsum("nab,nba->n", jac, jac)
-        rho_ref = boundaries.relaxation_density(config, state, rho, params)
         source = (
             params.density / dt * div
             - 0.5 * params.density * strain
-            + params.alpha * (rho_ref - rho) / dt**2
+            + params.alpha * (params.density - rho) / dt**2
         )
+        if buffers is not None and buffers.budget_relaxation > 0:
+            source = source + boundaries.budget_source(buffers, state, params, config.dx)
         p, residual = pressure.solve_pressure(
             pairs,
             lap_coeff,

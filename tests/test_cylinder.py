@@ -500,31 +500,29 @@ def test_fluid_content_stays_put_while_lattice_columns_cross_the_buffer_ends(sma
     assert len(counts) > 1  # the raw count did jump
 
 
-def test_density_relaxation_holds_the_mass_budget_not_rho0(small):
-    """In a channel the relaxation targets the fluid's mean density times N0 / N: zero net
-    source at the budget whatever the mean, a compression of the remaining fluid after a loss;
-    without buffers the target is rho0."""
-    state, params = small.state, small.params
-    rho = jnp.full(state.kind.shape, 1.006)  # a disordered fluid's mean, above the lattice's
-    target = boundaries.relaxation_density(small.config, state, rho, params)
-    assert float(target) == pytest.approx(1.006, rel=1e-12)
-    fluid = np.flatnonzero(np.asarray(state.kind) == Kind.FLUID)
-    lost = state.kind.at[fluid[:20]].set(Kind.INACTIVE)  # 20 particles gone from the channel
-    thinner = eqx.tree_at(lambda s: s.kind, state, lost)
-    n0 = small.config.buffers.fluid_particles
-    target = boundaries.relaxation_density(small.config, thinner, rho, params)
-    assert float(target) == pytest.approx(1.006 * n0 / (n0 - 20), rel=1e-12)
-    tgv = scenes.build("taylor-green", {"nx": 8})
-    assert float(boundaries.relaxation_density(tgv.config, tgv.state, rho[:1], tgv.params)) == 1.0
+def test_budget_source_is_zero_at_the_budget_and_compresses_after_a_loss(small):
+    """``budget_source`` vanishes at the initial count and, after a loss of k particles,
+    is beta rho0 (N0 / (N0 - k) - 1) / dt^2 (a uniform compression of the rest)."""
+    buffers, params, dx = small.config.buffers, small.params, small.config.dx
+    assert buffers.budget_relaxation == 0.1  # the scene's default
+    assert float(boundaries.budget_source(buffers, small.state, params, dx)) == 0.0
+    fluid = np.flatnonzero(np.asarray(small.state.kind) == Kind.FLUID)
+    lost = small.state.kind.at[fluid[:20]].set(Kind.INACTIVE)
+    thinner = eqx.tree_at(lambda s: s.kind, small.state, lost)
+    n0 = buffers.fluid_particles
+    expected = 0.1 * float(params.density) * (n0 / (n0 - 20) - 1.0) / float(params.dt) ** 2
+    source = float(boundaries.budget_source(buffers, thinner, params, dx))
+    assert source == pytest.approx(expected, rel=1e-12)
+    assert source > 0
 
 
 @pytest.mark.integration
 @pytest.mark.filterwarnings("ignore::jaxsph.diagnostics.MeasurementWarning")  # St from 10 D/U
-def test_confined_channel_holds_its_fluid_count_with_density_relaxation():
+def test_confined_channel_holds_its_fluid_count_with_the_budget_source():
     """A channel 4.1 D wide (blockage 0.24) with no-slip sides and parabolic inflow at Re 100,
-    D/dx 5, over 10 D/U: the divergence-free projection (alpha 0) loses over 4 % of the fluid
-    as it passes the body, the default relaxation holds the count within 1 %
-    (docs/validation/reliability.md, "The cylinder channel's fluid budget")."""
+    D/dx 5, over 10 D/U: the divergence-free projection alone (``budget_relaxation=0``) loses
+    over 4 % of the fluid as it passes the body, the default budget source holds the count
+    within 1 % (docs/validation/reliability.md, "The cylinder channel's fluid budget")."""
     confined = {
         "resolution": 5,
         "width": 4.1,
@@ -539,10 +537,10 @@ def test_confined_channel_holds_its_fluid_count_with_density_relaxation():
         "fluid_tolerance": 0.0,
     }
     drift = {}
-    for alpha in (0.0, None):
-        values = confined if alpha is None else confined | {"alpha": alpha}
+    for relaxation in (0.0, None):
+        values = confined if relaxation is None else confined | {"budget_relaxation": 0.0}
         result = driver.simulate(scenes.build("cylinder", values))
-        drift[alpha] = result.summary["metrics"]["fluid_count_drift"]
-    print(f"fluid count drift: alpha 0 {drift[0.0]:+.4f}, default {drift[None]:+.4f}")
+        drift[relaxation] = result.summary["metrics"]["fluid_count_drift"]
+    print(f"fluid count drift: none {drift[0.0]:+.4f}, default {drift[None]:+.4f}")
     assert drift[0.0] < -0.04
     assert abs(drift[None]) < 0.01

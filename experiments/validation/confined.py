@@ -12,9 +12,12 @@ parabolic inflow of mean speed U; Re = U D / nu. 2D-1 is Re 20 (steady), 2D-2 Re
         # peaks as docs/figures/confined/dx{res}_re{re}.json, then prints the table
     python experiments/validation/confined.py table [--store DIR]
         # the markdown table of docs/validation/cylinder.md from the stored records only
+    python experiments/validation/confined.py peaks [--runs DIR] [--store DIR]
+        # recompute the stored records' window peaks from their run folders
 
-The forces are filtered over 0.25 D/U (not the scene's default 1 D/U, which would scale the
-2D-2 lift, St 0.3, by 0.86); C_D max and C_L max are the extremes over the averaging window.
+The runs filter the forces over 0.25 D/U (not the scene's default 1 D/U, which would scale
+the 2D-2 lift, St 0.3, by 0.86); C_D max and C_L max are the means of each lift period's
+maxima over the averaging window (``window_peaks``).
 Where three or more resolutions are stored, each quantity is extrapolated to dx -> 0 from the
 three finest by Richardson's rule with their observed order (left empty where they are not
 monotone).
@@ -31,7 +34,7 @@ import sys
 import jax
 import numpy as np
 
-from jaxsph import io, plotting
+from jaxsph import io, plotting, scenes
 from jaxsph.scenes import cylinder
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -71,28 +74,43 @@ def row_params(resolution: int, re: float) -> dict:
     return {"resolution": resolution, "re": re, **BENCHMARK_CHANNEL, **CASES[re]}
 
 
+PEAK_FILTER = 0.5  # D/U: the running mean of the peaks' force series (see window_peaks)
+
+
 def window_peaks(run_dir: pathlib.Path, summary: dict) -> dict:
-    """C_D and C_L extremes over the averaging window, from the run's history.h5, with the
-    forces filtered as the scene's outputs filter them."""
+    """C_D max and C_L max over the averaging window as the means over its complete lift
+    periods (between up-crossings of the mean by the lift smoothed over 1 D/U) of each
+    period's maxima, from the run's
+    history.h5 with the forces smoothed over ``PEAK_FILTER`` (a window's single maximum would
+    pick the largest of the particle noise; the running mean scales a sinusoid at St 0.3 by
+    0.96); and the recirculation length of the window-averaged centreline
+    (``cylinder.wake_length``; the summary reports it only for a run it calls steady, and at
+    D/dx 5 the lightly filtered lift noise crosses the regime's threshold)."""
     history = io.read_history(run_dir / "history.h5")
     params = summary["params"]
+    config = scenes.build("cylinder", params).config
     cd_p, cd_v, cl = (
         np.asarray(c)
         for c in cylinder.force_coefficients(
-            history,
-            dt=summary["dt"],
-            force_filter=params["force_filter"],
-            scale=cylinder.FORCE_SCALE,
+            history, dt=summary["dt"], force_filter=PEAK_FILTER, scale=cylinder.FORCE_SCALE
         )
     )
     time = np.asarray(history["time"])
     inside = time >= time[-1] - params["average_window"]
-    cd = (cd_p + cd_v)[inside]
+    cd, lift = (cd_p + cd_v)[inside], cl[inside]
+    # the periods from the lift smoothed over 1 D/U, which the particle noise does not cross
+    _, _, slow = cylinder.force_coefficients(
+        history, dt=summary["dt"], force_filter=1.0, scale=cylinder.FORCE_SCALE
+    )
+    centred = np.asarray(slow)[inside] - lift.mean()
+    up = np.flatnonzero((centred[:-1] < 0) & (centred[1:] >= 0))
+    periods = list(zip(up[:-1], up[1:], strict=True))
+    length = cylinder.wake_length(time, history, config, params["average_window"])
     return {
-        "cd_max": float(cd.max()),
-        "cd_min": float(cd.min()),
-        "cl_max": float(cl[inside].max()),
-        "cl_min": float(cl[inside].min()),
+        "recirculation_over_d": None if np.isnan(length) else float(length),
+        "periods": len(periods),
+        "cd_max": float(np.mean([cd[a:b].max() for a, b in periods])) if periods else None,
+        "cl_max": float(np.mean([lift[a:b].max() for a, b in periods])) if periods else None,
     }
 
 
@@ -123,7 +141,7 @@ def quantities(record: dict) -> dict[str, float | None]:
         return {
             "cd": metrics["cd_mean"],
             "cl": metrics["cl_mean"],
-            "recirculation_over_d": metrics.get("wake_length_over_d"),
+            "recirculation_over_d": peaks["recirculation_over_d"],
         }
     return {"cd_max": peaks["cd_max"], "cl_max": peaks["cl_max"], "strouhal": metrics["strouhal"]}
 
@@ -206,7 +224,9 @@ def main(argv: list[str] | None = None) -> None:
     go.add_argument("--re", type=float, nargs="+", default=sorted(CASES), choices=sorted(CASES))
     go.add_argument("--runs", type=pathlib.Path, default=RUNS, help="run folders go here")
     show = commands.add_parser("table", help="the markdown table from stored records")
-    for sub in (go, show):
+    again = commands.add_parser("peaks", help="recompute the stored records' peaks from --runs")
+    again.add_argument("--runs", type=pathlib.Path, default=RUNS, help="the rows' run folders")
+    for sub in (go, show, again):
         sub.add_argument("--store", type=pathlib.Path, default=STORE, help="stored records")
     args = parser.parse_args(argv)
     if args.command == "run":
@@ -218,6 +238,11 @@ def main(argv: list[str] | None = None) -> None:
                     f"{record['steps']} steps in {record['wall_time_s']:.0f} s",
                     flush=True,
                 )
+    if args.command == "peaks":
+        for path in sorted(args.store.glob("*.json")):
+            record = json.loads(path.read_text())
+            record["peaks"] = window_peaks(args.runs / path.stem, record)
+            path.write_text(json.dumps(record, indent=1) + "\n")
     print(markdown(args.store))
 
 

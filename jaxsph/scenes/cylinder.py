@@ -95,10 +95,6 @@ def parameters() -> tuple[Parameter, ...]:
             # the second-order transfer removes the shifting anti-diffusion that lengthened the
             # steady wake at the default cfl (docs/validation/cylinder.md, "Tried and not kept")
             shifting_order=2,
-            # density relaxation holds the channel's fluid count; the divergence-free
-            # projection alone lets a confined channel lose up to 8 % of it
-            # (docs/validation/reliability.md, "The cylinder channel's fluid budget")
-            alpha=0.1,
         )
         if p.name != "nx"
     ]
@@ -149,6 +145,15 @@ def parameters() -> tuple[Parameter, ...]:
             0.0,
             100.0,
             low_open=True,
+        ),
+        Parameter(
+            "budget_relaxation",
+            0.1,
+            "fraction of the fluid count's deficit the PPE compresses back per step "
+            "(boundaries.budget_source; 0: none)",
+            float,
+            0.0,
+            1.0,
         ),
         Parameter(
             "fluid_tolerance",
@@ -232,6 +237,7 @@ def build(values: dict) -> Scene:
             length - min(1.0, 0.5 * (length - center[0] - radius)),
         ),
         fluid_particles=int(np.sum(kinds == Kind.FLUID)),
+        budget_relaxation=values["budget_relaxation"],
     )
     config = make_config(
         values,

@@ -142,7 +142,6 @@ def numerics_parameters(
     preconditioner: str = "jacobi",
     shifting_order: int = 1,
     viscous_order: int = 1,
-    alpha: float = 0.0,
 ) -> tuple[Parameter, ...]:
     """Parameters shared by the ISPH scenes (defaults differ per scene)."""
     params = [
@@ -181,7 +180,7 @@ def numerics_parameters(
         ),
         Parameter(
             "alpha",
-            alpha,
+            0.0,
             "density-relaxation coefficient of the PPE (seed Eq. 1)",
             float,
             0.0,
