@@ -13,9 +13,10 @@ from jaxsph.state import Kind
 
 TINY = {"resolution": 5, "upstream": 2.0, "downstream": 3.0, "width": 4.0, "re": 20.0}
 TINY_RUN = {**TINY, "t_end": 3.0, "ramp_time": 0.5}
-# a narrow channel whose fluid spreads apart with the default alpha = 0 (-3.9 % after 6 D/U,
+# a narrow channel whose fluid spreads apart without the budget source (-3.9 % after 6 D/U,
 # docs/validation/reliability.md)
 CONFINED = {
+    "budget_relaxation": 0.0,
     "resolution": 5,
     "upstream": 2.0,
     "downstream": 8.0,

@@ -61,6 +61,7 @@ def budget_row(overrides: dict) -> dict:
     return {
         **{k: overrides[k] for k in ("resolution", "inflow_profile", "sides", "re")},
         "alpha": result.summary["params"]["alpha"],
+        "budget_relaxation": result.summary["params"]["budget_relaxation"],
         "status": result.summary["status"][:60],
         "n0": n0,
         "min_pct": percent(count.min()),
@@ -75,27 +76,27 @@ def budget_row(overrides: dict) -> dict:
 
 
 def markdown(files: list[pathlib.Path]) -> str:
-    """One line per (inflow, sides, Re, alpha) with min / max / final and the drift per D/dx."""
+    """One line per (inflow, sides, Re, alpha, budget_relaxation) with min / max / final and the
+    drift per D/dx."""
     stored = [json.loads(pathlib.Path(f).read_text()) for f in files]
     rows = [row for data in stored for row in data["rows"]]
     resolutions = sorted({row["resolution"] for row in rows})
     cases = sorted(
-        {(r["inflow_profile"], r["sides"], r["re"], r["alpha"]) for r in rows},
-        key=lambda c: (c[3], c[0] != "uniform", c[1], c[2]),
+        {
+            (r["inflow_profile"], r["sides"], r["re"], r["alpha"], r["budget_relaxation"])
+            for r in rows
+        },
+        key=lambda c: (c[3], c[4], c[0] != "uniform", c[1], c[2]),
     )
-    header = ["inflow", "sides", "Re", "alpha"]
+    header = ["inflow", "sides", "Re", "alpha", "budget"]
     for n in resolutions:
         header += [f"D/dx {n}: min / max / final", "drift"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for case in cases:
-        cells = [case[0], case[1].replace("_", "-"), f"{case[2]:g}", f"{case[3]:g}"]
+        cells = [case[0], case[1].replace("_", "-"), *(f"{v:g}" for v in case[2:])]
         for n in resolutions:
-            match = [
-                r
-                for r in rows
-                if (r["resolution"], r["inflow_profile"], r["sides"], r["re"], r["alpha"])
-                == (n, *case)
-            ]
+            key = ("resolution", "inflow_profile", "sides", "re", "alpha", "budget_relaxation")
+            match = [r for r in rows if tuple(r[k] for k in key) == (n, *case)]
             if not match:
                 cells += ["", ""]
                 continue
