@@ -207,10 +207,11 @@ def markdown(store: pathlib.Path) -> str:
             "| fluid count drift (%) | " + " | ".join(f"{d:+.2f}" for d in drift) + " | | |"
         )
         lines.append("")
+    commits = sorted({f"{r['commit'][:7]}{'-dirty' if r['commit_dirty'] else ''}" for r in records})
     first = records[0]
     lines.append(
-        f"Commit {first['commit']}{' (dirty)' if first['commit_dirty'] else ''}, "
-        f"{headline.machine_text(first['machine'])}."
+        f"Measured on: {headline.machine_text(first['machine'])}, "
+        f"{first['params']['precision']}; commit {', '.join(commits)}."
     )
     return "\n".join(lines)
 
