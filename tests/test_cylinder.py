@@ -514,33 +514,3 @@ def test_budget_source_is_zero_at_the_budget_and_compresses_after_a_loss(small):
     source = float(boundaries.budget_source(buffers, thinner, params, dx))
     assert source == pytest.approx(expected, rel=1e-12)
     assert source > 0
-
-
-@pytest.mark.integration
-@pytest.mark.filterwarnings("ignore::jaxsph.diagnostics.MeasurementWarning")  # St from 10 D/U
-def test_confined_channel_holds_its_fluid_count_with_the_budget_source():
-    """A channel 4.1 D wide (blockage 0.24) with no-slip sides and parabolic inflow at Re 100,
-    D/dx 5, over 10 D/U: the divergence-free projection alone (``budget_relaxation=0``) loses
-    over 4 % of the fluid as it passes the body, the default budget source holds the count
-    within 1 % (docs/validation/reliability.md, "The cylinder channel's fluid budget")."""
-    confined = {
-        "resolution": 5,
-        "width": 4.1,
-        "upstream": 2.0,
-        "downstream": 8.0,
-        "center_offset": -0.05,
-        "inflow_profile": "parabolic",
-        "sides": "no_slip",
-        "re": 100.0,
-        "t_end": 10.0,
-        "snapshots": 0,
-        "fluid_tolerance": 0.0,
-    }
-    drift = {}
-    for relaxation in (0.0, None):
-        values = confined if relaxation is None else confined | {"budget_relaxation": 0.0}
-        result = driver.simulate(scenes.build("cylinder", values))
-        drift[relaxation] = result.summary["metrics"]["fluid_count_drift"]
-    print(f"fluid count drift: none {drift[0.0]:+.4f}, default {drift[None]:+.4f}")
-    assert drift[0.0] < -0.04
-    assert abs(drift[None]) < 0.01

@@ -108,3 +108,21 @@ def test_confined_channel_that_loses_fluid_warns():
         warnings.simplefilter("ignore", MeasurementWarning)  # the Strouhal window note
         quiet = cylinder.metrics(scene.state, result.final, result.history, scene=wide)
     assert quiet["fluid_count_warning"] is None
+
+
+@pytest.mark.integration
+@pytest.mark.filterwarnings("ignore::jaxsph.diagnostics.MeasurementWarning")  # St from 10 D/U
+def test_confined_channel_holds_its_fluid_count_with_the_budget_source():
+    """The confined channel over 10 D/U: the divergence-free projection alone
+    (``budget_relaxation=0``) loses over 4 % of the fluid as it passes the body, the default
+    budget source holds the count within 1 % (docs/validation/reliability.md, "The cylinder
+    channel's fluid budget")."""
+    longer = CONFINED | {"t_end": 10.0, "snapshots": 0, "fluid_tolerance": 0.0}
+    default = {k: v for k, v in longer.items() if k != "budget_relaxation"}
+    drift = {}
+    for name, values in (("none", longer), ("default", default)):
+        result = driver.simulate(scenes.build("cylinder", values))
+        drift[name] = result.summary["metrics"]["fluid_count_drift"]
+    print(f"fluid count drift: none {drift['none']:+.4f}, default {drift['default']:+.4f}")
+    assert drift["none"] < -0.04
+    assert abs(drift["default"]) < 0.01

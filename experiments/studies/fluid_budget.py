@@ -75,6 +75,9 @@ def budget_row(overrides: dict) -> dict:
     }
 
 
+KEY = ("resolution", "inflow_profile", "sides", "re", "alpha", "budget_relaxation")  # a row's case
+
+
 def markdown(files: list[pathlib.Path]) -> str:
     """One line per (inflow, sides, Re, alpha, budget_relaxation) with min / max / final and the
     drift per D/dx."""
@@ -82,10 +85,7 @@ def markdown(files: list[pathlib.Path]) -> str:
     rows = [row for data in stored for row in data["rows"]]
     resolutions = sorted({row["resolution"] for row in rows})
     cases = sorted(
-        {
-            (r["inflow_profile"], r["sides"], r["re"], r["alpha"], r["budget_relaxation"])
-            for r in rows
-        },
+        {tuple(r[k] for k in KEY[1:]) for r in rows},
         key=lambda c: (c[3], c[4], c[0] != "uniform", c[1], c[2]),
     )
     header = ["inflow", "sides", "Re", "alpha", "budget"]
@@ -95,8 +95,7 @@ def markdown(files: list[pathlib.Path]) -> str:
     for case in cases:
         cells = [case[0], case[1].replace("_", "-"), *(f"{v:g}" for v in case[2:])]
         for n in resolutions:
-            key = ("resolution", "inflow_profile", "sides", "re", "alpha", "budget_relaxation")
-            match = [r for r in rows if tuple(r[k] for k in key) == (n, *case)]
+            match = [r for r in rows if tuple(r[k] for k in KEY) == (n, *case)]
             if not match:
                 cells += ["", ""]
                 continue
