@@ -13,8 +13,10 @@ Implemented discretisations (2D):
 * divergence ``<div u>_i = sum_j V_j (u_j - u_i) . G_ij`` with G = grad W or L_i grad W;
 * Morris et al. (1997) Laplacian ``<lap f>_i = sum_j V_j F_ij (f_i - f_j)`` with
   ``F_ij = 2 r_ij . grad W_ij / (r^2 + eta^2)``, optionally renormalised per pair by
-  ``(kappa_i + kappa_j) / 2``, ``kappa_i = -2 / sum_j V_j r_ij . grad W_ij`` (exact for
-  quadratics on the current arrangement, symmetric so the PPE stays SPD).
+  ``(kappa_i + kappa_j) / 2``, ``kappa_i = -2 / sum_j V_j r_ij . grad W_ij`` (the trace of
+  the second moment exact on the current arrangement), or by ``e_ij . (K_i + K_j) / 2 .
+  e_ij`` with the tensor K_i that makes the whole second moment exact; both symmetric, so
+  the PPE stays SPD.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from jaxsph.state import Config
 ETA2_OVER_H2 = 1e-4  # eta^2 / h^2 regularisation of the Morris Laplacian
 DET_MIN = 0.1  # moment matrices with |det| below this fall back to the identity
 KAPPA_RANGE = (0.5, 2.0)  # bounds on the Laplacian renormalisation factor
+KAPPA_SHEAR_MAX = 0.25  # |K_xy| bound: K stays positive definite within KAPPA_RANGE
+TENSOR_DET_MIN = 1e-3  # scaled moment systems below this keep the isotropic factor
 
 
 class Pairs(eqx.Module):
@@ -209,16 +213,67 @@ def laplacian_coefficients(
 ) -> Float[Array, "n k"]:
     """Pair coefficients V_j F_ij of the Morris Laplacian, <lap f>_i = sum_j c_ij (f_i - f_j).
 
-    With ``config.laplacian_renormalised`` the coefficient is scaled by (kappa_i + kappa_j)/2.
-    Non-positive on valid pairs (F_ij < 0 because dW/dr <= 0).
+    A quadratic f is reproduced where -sum_j c_ij r_ij (x) r_ij = 2 I (and the first moment
+    vanishes). With ``config.laplacian_renormalised`` the coefficient is scaled per pair:
+    ``laplacian_moment="trace"`` by (kappa_i + kappa_j) / 2, which makes the trace of that
+    moment exact; ``"tensor"`` by e_ij . (K_i + K_j) / 2 . e_ij (e_ij = r_ij / r), with the
+    symmetric 2 x 2 K_i that makes the whole moment exact, so a sheared or disordered
+    arrangement keeps the Laplacian's anisotropic part (docs/validation/core.md). Both keep
+    c_ij V_i symmetric, so the PPE stays SPD. Non-positive on valid pairs (F_ij < 0 because
+    dW/dr <= 0).
     """
     eta2 = ETA2_OVER_H2 * config.h**2
     r_dot_grad = pairs.dw_over_r * pairs.dist**2  # r_ij . grad W_ij
     f_ij = 2.0 * r_dot_grad / (pairs.dist**2 + eta2)
     v_j = pairs.gather(volume) * pairs.mask
-    if config.laplacian_renormalised:
-        moment = jnp.sum(v_j * r_dot_grad, axis=1)  # -2 on a full, uniform support
-        safe = jnp.where(moment < 0, moment, -2.0)
-        kappa = jnp.clip(-2.0 / safe, *KAPPA_RANGE)
-        f_ij = f_ij * 0.5 * (kappa[:, None] + pairs.gather(kappa))
-    return v_j * f_ij
+    coefficient = v_j * f_ij
+    if not config.laplacian_renormalised:
+        return coefficient
+    moment = jnp.sum(v_j * r_dot_grad, axis=1)  # -2 on a full, uniform support
+    safe = jnp.where(moment < 0, moment, -2.0)
+    kappa = jnp.clip(-2.0 / safe, *KAPPA_RANGE)
+    if config.laplacian_moment == "trace":
+        return coefficient * 0.5 * (kappa[:, None] + pairs.gather(kappa))
+    tensor = moment_tensor_factors(pairs, coefficient, kappa)
+    quadratic = direction_products(pairs)
+    return coefficient * jnp.sum(quadratic * 0.5 * (tensor[:, None] + pairs.gather(tensor)), -1)
+
+
+def direction_products(pairs: Pairs) -> Float[Array, "n k 3"]:
+    """(e_x^2, 2 e_x e_y, e_y^2) per pair: e . K . e = this . (K_xx, K_xy, K_yy)."""
+    safe = jnp.where(pairs.mask, pairs.dist**2, 1.0)
+    rx, ry = pairs.r_ij[..., 0], pairs.r_ij[..., 1]
+    return jnp.stack([rx * rx, 2.0 * rx * ry, ry * ry], -1) / safe[..., None]
+
+
+def moment_tensor_factors(
+    pairs: Pairs, coefficient: Float[Array, "n k"], kappa: Float[Array, " n"]
+) -> Float[Array, "n 3"]:
+    """(K_xx, K_xy, K_yy) of each particle: -sum_j c_ij (e.K_i.e) r_ij (x) r_ij = 2 I.
+
+    Three linear equations (the xx, xy and yy components) per particle. Where they are
+    near-singular the isotropic kappa I is kept; the diagonal is clipped to ``KAPPA_RANGE``
+    and |K_xy| to ``KAPPA_SHEAR_MAX``, so every pair factor stays positive.
+    """
+    quadratic = direction_products(pairs)
+    half = jnp.array([1.0, 0.5, 1.0], quadratic.dtype)[None, None, :]
+    components = quadratic * half  # e_x^2, e_x e_y, e_y^2
+    weight = coefficient * pairs.dist**2
+    system = jnp.einsum("nk,nki,nkj->nij", weight, components, quadratic)
+    scale = jnp.abs(system[:, 0, 0]) + jnp.abs(system[:, 2, 2])
+    scaled = system / jnp.where(scale > 0, scale, 1.0)[:, None, None]
+    solvable = jnp.abs(jnp.linalg.det(scaled)) > TENSOR_DET_MIN
+    eye = jnp.eye(3, dtype=system.dtype)
+    target = jnp.broadcast_to(jnp.array([-2.0, 0.0, -2.0], system.dtype), system.shape[:2])
+    solved = jnp.linalg.solve(jnp.where(solvable[:, None, None], system, eye), target[..., None])
+    solved = solved[..., 0]
+    isotropic = jnp.stack([kappa, jnp.zeros_like(kappa), kappa], -1)
+    k = jnp.where(solvable[:, None], solved, isotropic)
+    return jnp.stack(
+        [
+            jnp.clip(k[:, 0], *KAPPA_RANGE),
+            jnp.clip(k[:, 1], -KAPPA_SHEAR_MAX, KAPPA_SHEAR_MAX),
+            jnp.clip(k[:, 2], *KAPPA_RANGE),
+        ],
+        -1,
+    )

@@ -80,6 +80,7 @@ def describe_status(status: int) -> list[str]:
 
 
 GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
+LAPLACIAN_MOMENTS = ("trace", "tensor")
 WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
 PRECISIONS = ("float32", "float64")
 PRECONDITIONERS = ("jacobi", "multigrid")
@@ -104,6 +105,10 @@ class Config:
         laplacian_renormalised: scale the Morris Laplacian pair coefficient by the symmetric
             mean of per-particle factors that make it exact for quadratics on the current
             particle arrangement (keeps the PPE operator symmetric).
+        laplacian_moment: what the renormalisation makes exact: "trace" (a scalar factor per
+            particle, exact for quadratics where the arrangement is isotropic) or "tensor"
+            (a 2 x 2 factor per particle, the whole second moment: also on sheared or
+            disordered arrangements).
         solids: geometry of the solid walls (signed distance functions); empty when none.
         wall_velocity_model: "proper" (zero velocity on the wall surface, Morris et al. 1997
             extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
@@ -145,6 +150,7 @@ class Config:
     cell_capacity: int = 12
     gradient_model: str = "corrected"
     laplacian_renormalised: bool = True
+    laplacian_moment: str = "trace"
     solids: tuple[AbstractSolid, ...] = ()
     wall_velocity_model: str = "proper"
     shifting: bool = False
@@ -174,6 +180,12 @@ class Config:
             "gradient_model",
             f"one of {GRADIENT_MODELS}",
             self.gradient_model,
+        )
+        _check(
+            self.laplacian_moment in LAPLACIAN_MOMENTS,
+            "laplacian_moment",
+            f"one of {LAPLACIAN_MOMENTS}",
+            self.laplacian_moment,
         )
         _check(
             self.wall_velocity_model in WALL_VELOCITY_MODELS,

@@ -120,6 +120,58 @@ def test_renormalised_laplacian_is_exact_for_quadratics_on_lattice():
             assert error > 1e-2  # the plain Morris form is biased on this lattice (h = 1.3 dx)
 
 
+def test_tensor_renormalised_laplacian_keeps_anisotropic_quadratics_on_sheared_rows():
+    """On rows sheared against each other (as a channel flow leaves them; 3/8 dx per row, so
+    the periodic wrap is sheared alike) the trace
+    renormalisation gets lap(y^2) = 2 and lap(xy) = 0 wrong; the tensor one is exact."""
+    dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    x = lattice(NX, NX, dx)
+    x[:, 0] = np.mod(x[:, 0] + 0.375 * dx * np.round(x[:, 1] / dx - 0.5), 1.0)
+    _, pairs, _ = geometry(config, jnp.asarray(x), jnp.ones(NX * NX))
+    volume = jnp.full(NX * NX, dx * dx)
+    rx, ry = pairs.r_ij[..., 0], pairs.r_ij[..., 1]
+    errors = {}
+    for moment in ("trace", "tensor"):
+        coeff = operators.laplacian_coefficients(
+            dataclasses.replace(config, laplacian_moment=moment), pairs, volume
+        )
+        # f_j - f_i for f = (y - y_i)^2 and f = (x - x_i)(y - y_i)
+        lap_yy = jnp.sum(coeff * (0.0 - ry * ry), axis=1)
+        lap_xy = jnp.sum(coeff * (0.0 - rx * ry), axis=1)
+        errors[moment] = max(
+            float(jnp.max(jnp.abs(lap_yy - 2.0))) / 2.0, float(jnp.max(jnp.abs(lap_xy))) / 2.0
+        )
+        print(f"laplacian_moment={moment}: worst relative error {errors[moment]:.2e}")
+    assert errors["trace"] > 3e-3
+    assert errors["tensor"] < 1e-10
+
+
+def test_tensor_renormalised_laplacian_is_symmetric_and_closer_on_disorder(jittered):
+    """On 20 %-jittered particles the tensor factors bring the second moment
+    -sum_j c_ij r_ij (x) r_ij closer to 2 I than the trace factor does (the pair mean
+    (K_i + K_j) / 2 is not K_i, so not exactly), and the PPE's pair couplings V_i c_ij stay
+    symmetric."""
+    config, x, pairs, mass, rho, volume = jittered
+    error = {}
+    for moment in ("trace", "tensor"):
+        cfg = dataclasses.replace(config, laplacian_moment=moment)
+        coeff = operators.laplacian_coefficients(cfg, pairs, volume)
+        second = -jnp.einsum("nk,nka,nkb->nab", coeff, pairs.r_ij, pairs.r_ij)
+        worst = jnp.max(jnp.abs(second - 2.0 * jnp.eye(2)[None]), axis=(1, 2))
+        error[moment] = float(jnp.sqrt(jnp.mean(worst**2)))
+        print(f"laplacian_moment={moment}: rms second-moment error {error[moment]:.3e}")
+    assert error["tensor"] < 0.8 * error["trace"]  # 0.083 against 0.114 (NX 24, seed 0)
+    coupling = np.asarray(volume[:, None] * coeff)
+    index, mask = np.asarray(pairs.index), np.asarray(pairs.mask)
+    dense = np.zeros((len(x), len(x)))
+    rows = np.repeat(np.arange(len(x)), index.shape[1]).reshape(index.shape)
+    dense[rows[mask], index[mask]] = coupling[mask]
+    np.testing.assert_allclose(dense, dense.T, atol=1e-12 * np.abs(dense).max())
+
+
 def test_summation_density_of_full_lattice_is_rest_density():
     dx = 1.0 / NX
     config = Config(

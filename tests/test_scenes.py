@@ -119,6 +119,27 @@ def test_tgv_errors_of_a_normal_run_are_relative_to_the_exact_value():
     )
 
 
+def test_tgv_u_max_at_particles_has_no_sampling_offset():
+    """Particles moved off the lattice (towards the speed maxima) carrying the exact velocity:
+    an exact solution. u_max_at_particles_rel_error reads round-off; u_max_rel_error, taken
+    against the lattice's initial sample, reads the sampling offset, of order (pi / nx)^2."""
+    t, re_ = 0.5, 100.0
+    scene, initial, _ = _tgv(t, 1.0)
+    rng = np.random.default_rng(3)
+    dx = scene.config.dx
+    shift = rng.uniform(-0.5, 0.5, initial.position.shape) * dx
+    x = np.mod(np.asarray(initial.position) + shift, 1.0)
+    exact = analytic.taylor_green_velocity(x, t, re_)
+    final = eqx.tree_at(
+        lambda s: (s.position, s.velocity, s.time),
+        initial,
+        (jnp.asarray(x), jnp.asarray(exact), jnp.asarray(t, initial.time.dtype)),
+    )
+    metrics = scene.metrics(initial, final, {})
+    assert metrics["u_max_at_particles_rel_error"] < 1e-14
+    assert metrics["u_max_rel_error"] > 0.1 * (math.pi / scene.values["nx"]) ** 2
+
+
 @pytest.mark.parametrize(("t", "scale"), [(0.5, 0.9), (100.0, 1e-17)])
 def test_tgv_outputs_stay_differentiable_under_jit(t, scale):
     """d kinetic_energy_rel_error / d(velocity scale) under jit: 2 s KE / KE_ref in both regimes

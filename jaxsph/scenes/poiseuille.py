@@ -32,7 +32,15 @@ from jaxsph.state import Kind
 def parameters() -> tuple[Parameter, ...]:
     """The scene's parameters: the shared numerical ones with this scene's defaults (``nx``:
     particles across the channel)."""
-    return numerics_parameters(nx=20, nx_min=6, re=10.0, t_end=10.0, shifting=False, no_slip=True)
+    return numerics_parameters(
+        nx=20,
+        nx_min=6,
+        re=10.0,
+        t_end=10.0,
+        shifting=False,
+        no_slip=True,
+        laplacian_moment="tensor",
+    )
 
 
 def build(values: dict) -> Scene:

@@ -19,6 +19,7 @@ import numpy as np
 from jaxsph.kernels import KERNELS
 from jaxsph.state import (
     GRADIENT_MODELS,
+    LAPLACIAN_MOMENTS,
     PRECISIONS,
     PRECONDITIONERS,
     WALL_VELOCITY_MODELS,
@@ -142,6 +143,7 @@ def numerics_parameters(
     preconditioner: str = "jacobi",
     shifting_order: int = 1,
     viscous_order: int = 1,
+    laplacian_moment: str = "trace",
 ) -> tuple[Parameter, ...]:
     """Parameters shared by the ISPH scenes (defaults differ per scene)."""
     params = [
@@ -206,6 +208,13 @@ def numerics_parameters(
             2,
         ),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
+        Parameter(
+            "laplacian_moment",
+            laplacian_moment,
+            "what the renormalisation makes exact: the second moment's trace or its tensor",
+            str,
+            choices=LAPLACIAN_MOMENTS,
+        ),
         Parameter(
             "cg_tol",
             0.0,
@@ -491,6 +500,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         cell_capacity=values["cell_capacity"] or auto_cell_capacity(cutoff / dx),
         gradient_model=values["gradient_model"],
         laplacian_renormalised=values["laplacian_renormalised"],
+        laplacian_moment=values["laplacian_moment"],
         wall_velocity_model=values.get("no_slip", "proper"),
         shifting=values["shifting"],
         shifting_taper=values["shifting_taper"],

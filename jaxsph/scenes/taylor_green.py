@@ -51,6 +51,7 @@ def parameters() -> tuple[Parameter, ...]:
         shifting=True,
         no_slip=False,
         preconditioner="auto",
+        laplacian_moment="tensor",
     )
 
 
@@ -107,6 +108,10 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     ``u_max_rel_error`` compares max|u| with its initial value times the analytic decay
     e^{bt} (the initial value, not U: on a lattice of nx points the largest sampled speed is
     U cos(pi / nx), a sampling offset of 2 % at nx = 16 that is not a simulation error);
+    ``u_max_at_particles_rel_error`` compares it with the largest exact speed at the final
+    particle positions, max_i |u_exact(x_i, t)|: the particles move relative to the speed
+    maxima, so the first one carries a sampling offset of up to (pi / nx)^2 (0.1 % at nx 100)
+    that an exact solver would show too (docs/validation/core.md);
     ``kinetic_energy_rel_error`` (from ``outputs``) compares the kinetic energy with its
     initial value times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 /
     |u_exact(x)|_2 at the particle positions.
@@ -127,8 +132,11 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     u_max_exact = u_max_initial * analytic.taylor_green_decay(t, re)
     u_initial = np.asarray(initial.velocity, np.float64)[np.asarray(initial.kind) == Kind.FLUID]
     l2_exact = max(np.sum(exact**2), floor**2 * np.sum(u_initial**2))
+    u_max_at_particles = np.linalg.norm(exact, axis=1).max()
     return {
         "u_max_rel_error": abs(speed.max() - u_max_exact) / max(u_max_exact, floor * u_max_initial),
+        "u_max_at_particles_rel_error": abs(speed.max() - u_max_at_particles)
+        / max(u_max_at_particles, floor * u_max_initial),
         "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / l2_exact)),
         "kinetic_energy_rel_error": outputs(scene, initial, final, history, scene.params)[
             "kinetic_energy_rel_error"
