@@ -246,6 +246,15 @@ def direction_products(pairs: Pairs) -> Float[Array, "n k 3"]:
     return jnp.stack([rx * rx, 2.0 * rx * ry, ry * ry], -1) / safe[..., None]
 
 
+def _det3(m: Float[Array, "n 3 3"]) -> Float[Array, " n"]:
+    """Determinants of a batch of 3 x 3 matrices."""
+    return (
+        m[:, 0, 0] * (m[:, 1, 1] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 1])
+        - m[:, 0, 1] * (m[:, 1, 0] * m[:, 2, 2] - m[:, 1, 2] * m[:, 2, 0])
+        + m[:, 0, 2] * (m[:, 1, 0] * m[:, 2, 1] - m[:, 1, 1] * m[:, 2, 0])
+    )
+
+
 def moment_tensor_factors(
     pairs: Pairs, coefficient: Float[Array, "n k"], kappa: Float[Array, " n"]
 ) -> Float[Array, "n 3"]:
@@ -262,11 +271,13 @@ def moment_tensor_factors(
     system = jnp.einsum("nk,nki,nkj->nij", weight, components, quadratic)
     scale = jnp.abs(system[:, 0, 0]) + jnp.abs(system[:, 2, 2])
     scaled = system / jnp.where(scale > 0, scale, 1.0)[:, None, None]
-    solvable = jnp.abs(jnp.linalg.det(scaled)) > TENSOR_DET_MIN
-    eye = jnp.eye(3, dtype=system.dtype)
+    det = _det3(scaled)
+    solvable = jnp.abs(det) > TENSOR_DET_MIN
+    safe_det = jnp.where(solvable, det, 1.0)
     target = jnp.broadcast_to(jnp.array([-2.0, 0.0, -2.0], system.dtype), system.shape[:2])
-    solved = jnp.linalg.solve(jnp.where(solvable[:, None, None], system, eye), target[..., None])
-    solved = solved[..., 0]
+    target = target / jnp.where(scale > 0, scale, 1.0)[:, None]
+    # Cramer's rule: a closed form, where a batched linear solve would add a solver primitive
+    solved = jnp.stack([_det3(scaled.at[:, :, c].set(target)) / safe_det for c in range(3)], -1)
     isotropic = jnp.stack([kappa, jnp.zeros_like(kappa), kappa], -1)
     k = jnp.where(solvable[:, None], solved, isotropic)
     return jnp.stack(
