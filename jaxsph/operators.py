@@ -234,16 +234,7 @@ def laplacian_coefficients(
     kappa = jnp.clip(-2.0 / safe, *KAPPA_RANGE)
     if config.laplacian_moment == "trace":
         return coefficient * 0.5 * (kappa[:, None] + pairs.gather(kappa))
-    tensor = moment_tensor_factors(pairs, coefficient, kappa)
-    quadratic = direction_products(pairs)
-    return coefficient * jnp.sum(quadratic * 0.5 * (tensor[:, None] + pairs.gather(tensor)), -1)
-
-
-def direction_products(pairs: Pairs) -> Float[Array, "n k 3"]:
-    """(e_x^2, 2 e_x e_y, e_y^2) per pair: e . K . e = this . (K_xx, K_xy, K_yy)."""
-    safe = jnp.where(pairs.mask, pairs.dist**2, 1.0)
-    rx, ry = pairs.r_ij[..., 0], pairs.r_ij[..., 1]
-    return jnp.stack([rx * rx, 2.0 * rx * ry, ry * ry], -1) / safe[..., None]
+    return coefficient * tensor_pair_factors(pairs, coefficient, kappa)
 
 
 def _det3(m: Float[Array, "n 3 3"]) -> Float[Array, " n"]:
@@ -255,36 +246,46 @@ def _det3(m: Float[Array, "n 3 3"]) -> Float[Array, " n"]:
     )
 
 
-def moment_tensor_factors(
+def tensor_pair_factors(
     pairs: Pairs, coefficient: Float[Array, "n k"], kappa: Float[Array, " n"]
-) -> Float[Array, "n 3"]:
-    """(K_xx, K_xy, K_yy) of each particle: -sum_j c_ij (e.K_i.e) r_ij (x) r_ij = 2 I.
+) -> Float[Array, "n k"]:
+    """e_ij . (K_i + K_j) / 2 . e_ij, with each particle's symmetric K_i solving
+    -sum_j c_ij (e_ij . K_i . e_ij) r_ij (x) r_ij = 2 I.
 
-    Three linear equations (the xx, xy and yy components) per particle. Where they are
-    near-singular the isotropic kappa I is kept; the diagonal is clipped to ``KAPPA_RANGE``
-    and |K_xy| to ``KAPPA_SHEAR_MAX``, so every pair factor stays positive.
+    Three linear equations (the xx, xy and yy components) per particle, from five moments of
+    the pair directions. Where they are near-singular the isotropic kappa I is kept; the
+    diagonal is clipped to ``KAPPA_RANGE`` and |K_xy| to ``KAPPA_SHEAR_MAX``, so every pair
+    factor stays positive.
     """
-    quadratic = direction_products(pairs)
-    half = jnp.array([1.0, 0.5, 1.0], quadratic.dtype)[None, None, :]
-    components = quadratic * half  # e_x^2, e_x e_y, e_y^2
+    safe = jnp.where(pairs.mask, pairs.dist**2, 1.0)
+    rx, ry = pairs.r_ij[..., 0], pairs.r_ij[..., 1]
+    xx, xy, yy = rx * rx / safe, rx * ry / safe, ry * ry / safe
     weight = coefficient * pairs.dist**2
-    system = jnp.einsum("nk,nki,nkj->nij", weight, components, quadratic)
-    scale = jnp.abs(system[:, 0, 0]) + jnp.abs(system[:, 2, 2])
-    scaled = system / jnp.where(scale > 0, scale, 1.0)[:, None, None]
+    s40, s31, s22, s13, s04 = (
+        jnp.sum(weight * a * b, axis=1)
+        for a, b in ((xx, xx), (xx, xy), (xx, yy), (xy, yy), (yy, yy))
+    )
+    # rows: the xx, xy, yy components; columns: K_xx, K_xy, K_yy
+    system = jnp.stack(
+        [
+            jnp.stack([s40, 2.0 * s31, s22], -1),
+            jnp.stack([s31, 2.0 * s22, s13], -1),
+            jnp.stack([s22, 2.0 * s13, s04], -1),
+        ],
+        -2,
+    )
+    scale = jnp.abs(s40) + jnp.abs(s04)
+    scale = jnp.where(scale > 0, scale, 1.0)
+    scaled = system / scale[:, None, None]
     det = _det3(scaled)
     solvable = jnp.abs(det) > TENSOR_DET_MIN
     safe_det = jnp.where(solvable, det, 1.0)
-    target = jnp.broadcast_to(jnp.array([-2.0, 0.0, -2.0], system.dtype), system.shape[:2])
-    target = target / jnp.where(scale > 0, scale, 1.0)[:, None]
+    target = jnp.stack([-2.0 / scale, jnp.zeros_like(scale), -2.0 / scale], -1)
     # Cramer's rule: a closed form, where a batched linear solve would add a solver primitive
-    solved = jnp.stack([_det3(scaled.at[:, :, c].set(target)) / safe_det for c in range(3)], -1)
-    isotropic = jnp.stack([kappa, jnp.zeros_like(kappa), kappa], -1)
-    k = jnp.where(solvable[:, None], solved, isotropic)
-    return jnp.stack(
-        [
-            jnp.clip(k[:, 0], *KAPPA_RANGE),
-            jnp.clip(k[:, 1], -KAPPA_SHEAR_MAX, KAPPA_SHEAR_MAX),
-            jnp.clip(k[:, 2], *KAPPA_RANGE),
-        ],
-        -1,
-    )
+    solved = [_det3(scaled.at[:, :, c].set(target)) / safe_det for c in range(3)]
+    k_xx = jnp.clip(jnp.where(solvable, solved[0], kappa), *KAPPA_RANGE)
+    k_xy = jnp.clip(jnp.where(solvable, solved[1], 0.0), -KAPPA_SHEAR_MAX, KAPPA_SHEAR_MAX)
+    k_yy = jnp.clip(jnp.where(solvable, solved[2], kappa), *KAPPA_RANGE)
+    k = jnp.stack([k_xx, k_xy, k_yy], -1)
+    k_pair = 0.5 * (k[:, None, :] + pairs.gather(k))
+    return xx * k_pair[..., 0] + 2.0 * xy * k_pair[..., 1] + yy * k_pair[..., 2]

@@ -51,7 +51,6 @@ def parameters() -> tuple[Parameter, ...]:
         shifting=True,
         no_slip=False,
         preconditioner="auto",
-        laplacian_moment="tensor",
     )
 
 
