@@ -15,6 +15,8 @@ from docs/figures/tgv_convergence.json), and ``--table`` prints a stored record 
     python experiments/studies/tgv_convergence.py --nx 50 100 --variant viscous_order=2 \\
         --variant viscous_order=2,cfl=0.0625
     python experiments/studies/tgv_convergence.py --table docs/figures/tgv_convergence*.json
+    python experiments/studies/tgv_convergence.py --operator --nx 25 50 100 200
+        # the Laplacian's smoothing deficit on the vortex mode, on the initial lattice
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import analytic, driver, scenes
+from jaxsph import analytic, driver, integrate, neighbors, operators, scenes
 from jaxsph.cli import parse_assignments
 from jaxsph.scenes.taylor_green import kinetic_energy_error
 
@@ -69,6 +72,23 @@ def signed_errors(nx: int, overrides: dict, seed: int | None = None) -> dict:
 
 
 KEYS = ("u_max", "u_max_at_particles", "ke", "l2")
+
+
+def laplacian_deficit(nx: int, overrides: dict) -> float:
+    """1 - <lap_h u, u> / <lap u, u> for the vortex mode on the initial lattice: how much
+    weaker than nabla^2 = -8 pi^2 the scene's viscous Laplacian acts on it (its smoothing
+    error, second order in h); the decay rate is too slow by that fraction."""
+    scene = scenes.build("taylor-green", {"nx": nx, "snapshots": 0, **overrides})
+    config, state = scene.config, scene.state
+    nbrs = neighbors.find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, nbrs)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = integrate.particle_volume(config, state, rho, scene.params)
+    coefficient = operators.laplacian_coefficients(config, pairs, volume)
+    u = state.velocity
+    lap = np.asarray(jnp.sum(coefficient[..., None] * (u[:, None, :] - pairs.gather(u)), axis=1))
+    u = np.asarray(u)
+    return float(1.0 - np.sum(lap * u) / np.sum(-8 * math.pi**2 * u * u))
 
 
 def summarised(rows: list[dict]) -> dict:
@@ -123,6 +143,7 @@ def main() -> None:
         help="scene parameters on top of the defaults (repeatable; default: the defaults)",
     )
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="perturbed repeats")
+    parser.add_argument("--operator", action="store_true", help="the Laplacian's deficit only")
     parser.add_argument("--name", default="tgv_convergence")
     parser.add_argument("--store", type=pathlib.Path, default=None, help="also write here")
     parser.add_argument(
@@ -139,6 +160,13 @@ def main() -> None:
         for rows in merged["variants"].values():
             rows.sort(key=lambda row: row["nx"])
         print(markdown(merged))
+        return
+    if args.operator:
+        for variant in args.variant or [""]:
+            overrides = parse_assignments([v for v in variant.split(",") if v])
+            for nx in args.nx:
+                deficit = laplacian_deficit(nx, overrides)
+                print(f"{variant or 'defaults'} nx {nx}: Laplacian deficit {100 * deficit:.4f} %")
         return
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False

@@ -9,6 +9,8 @@ docs/validation/core.md; ``--table`` prints it from the stored record alone.
 
     python experiments/validation/poiseuille_convergence.py          # about 4 min on 2 cores
     python experiments/validation/poiseuille_convergence.py --table
+    python experiments/validation/poiseuille_convergence.py --operator
+        # each row's Laplacian of the exact steady profile on the particles at t = 10 (nx 20)
 """
 
 from __future__ import annotations
@@ -19,9 +21,12 @@ import pathlib
 import subprocess
 import warnings
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
 
-from jaxsph import driver, scenes
+from jaxsph import boundaries, driver, integrate, neighbors, operators, scenes
 from jaxsph.diagnostics import MeasurementWarning
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
@@ -64,6 +69,36 @@ def run_rows() -> list[dict]:
     return rows
 
 
+def row_laplacians(moment: str) -> list[tuple[float, float]]:
+    """(row height, <lap u_exact> / lap u_exact) of the lower half's rows at t = 10 (nx 20),
+    u_exact = 4 y (1 - y) the steady profile and the walls through the no-slip model: how far
+    the scene's viscous operator is from reproducing the profile's curvature."""
+    values = {"nx": 20, "snapshots": 0, "laplacian_moment": moment}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeasurementWarning)
+        scene = scenes.build("poiseuille", values)
+        state = driver.simulate(scene).final
+    config = scene.config
+    nbrs = neighbors.find_neighbors(config, state.position, state.active)
+    pairs = operators.pair_geometry(config, state.position, nbrs)
+    rho = operators.summation_density(config, pairs, state.mass, state.active)
+    volume, _ = integrate.particle_volume(config, state, rho, scene.params)
+    coefficient = operators.laplacian_coefficients(config, pairs, volume)
+    y = state.position[:, 1]
+    profile = jnp.stack([4.0 * y * (1.0 - y), jnp.zeros_like(y)], -1)
+    exact = eqx.tree_at(lambda s: s.velocity, state, profile)
+    solids = boundaries.solid_geometry(config.solids, state.position)
+    walls = boundaries.wall_pairs(config, exact, pairs, solids)
+    terms = integrate.velocity_laplacian_terms(exact, pairs, coefficient, walls)
+    lap = np.asarray(jnp.sum(terms, axis=1))[:, 0]
+    fluid, y = np.asarray(state.is_fluid), np.asarray(y)
+    rows = []
+    for centre in (np.arange(10) + 0.5) * config.dx:
+        near = fluid & (np.abs(y - centre) < 0.25 * config.dx)
+        rows.append((float(centre), float(np.mean(lap[near]) / -8.0)))
+    return rows
+
+
 def markdown(record: dict) -> str:
     """Errors in % of u_max: one row per (moment, model, nx), columns t = 1 and t = 10."""
     cells: dict[tuple, dict] = {}
@@ -89,7 +124,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--table", action="store_true", help="print the stored record")
     parser.add_argument("--store", type=pathlib.Path, default=STORE)
+    parser.add_argument("--operator", action="store_true", help="the rows' Laplacians only")
     args = parser.parse_args(argv)
+    if args.operator:
+        for moment in MOMENTS:
+            cells = ", ".join(f"{y:.3f}: {ratio:.4f}" for y, ratio in row_laplacians(moment))
+            print(f"{moment}: <lap u> / lap u by row height: {cells}")
+        return
     if not args.table:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
