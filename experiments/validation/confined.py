@@ -10,6 +10,7 @@ parabolic inflow of mean speed U; Re = U D / nu. 2D-1 is Re 20 (steady), 2D-2 Re
         # runs the rows (run folders under DIR, default experiments/results/confined_runs/),
         # stores each summary.json with the command, the machine and the window's force
         # peaks as docs/figures/confined/dx{res}_re{re}.json, then prints the table
+        # --set KEY=VALUE adds a parameter to every row (use another --store for such rows)
     python experiments/validation/confined.py table [--store DIR]
         # the markdown table of docs/validation/cylinder.md from the stored records only
     python experiments/validation/confined.py peaks [--runs DIR] [--store DIR]
@@ -35,6 +36,7 @@ import jax
 import numpy as np
 
 from jaxsph import io, plotting, scenes
+from jaxsph.cli import parse_assignments
 from jaxsph.scenes import cylinder
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -69,9 +71,9 @@ CASES = {
 RESOLUTIONS = (5, 10, 15, 20)
 
 
-def row_params(resolution: int, re: float) -> dict:
-    """The ``jaxsph run cylinder`` parameters of one row."""
-    return {"resolution": resolution, "re": re, **BENCHMARK_CHANNEL, **CASES[re]}
+def row_params(resolution: int, re: float, extra: dict | None = None) -> dict:
+    """The ``jaxsph run cylinder`` parameters of one row (``extra``: more ``--set`` values)."""
+    return {"resolution": resolution, "re": re, **BENCHMARK_CHANNEL, **CASES[re], **(extra or {})}
 
 
 PEAK_FILTER = 0.5  # D/U: the running mean of the peaks' force series (see window_peaks)
@@ -114,9 +116,11 @@ def window_peaks(run_dir: pathlib.Path, summary: dict) -> dict:
     }
 
 
-def run(resolution: int, re: float, runs: pathlib.Path, store: pathlib.Path) -> dict:
+def run(
+    resolution: int, re: float, runs: pathlib.Path, store: pathlib.Path, extra: dict | None = None
+) -> dict:
     """Run one row, store its record (``headline.run_row``) with the window's peaks."""
-    record = headline.run_row(row_params(resolution, re), runs=runs, store=store)
+    record = headline.run_row(row_params(resolution, re, extra), runs=runs, store=store)
     name = f"dx{resolution}_re{re:g}"
     record["peaks"] = window_peaks(runs / name, record)
     (store / f"{name}.json").write_text(json.dumps(record, indent=1) + "\n")
@@ -224,6 +228,9 @@ def main(argv: list[str] | None = None) -> None:
     go.add_argument("--resolution", type=int, nargs="+", default=[10], choices=RESOLUTIONS)
     go.add_argument("--re", type=float, nargs="+", default=sorted(CASES), choices=sorted(CASES))
     go.add_argument("--runs", type=pathlib.Path, default=RUNS, help="run folders go here")
+    go.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="another parameter"
+    )
     show = commands.add_parser("table", help="the markdown table from stored records")
     again = commands.add_parser("peaks", help="recompute the stored records' peaks from --runs")
     again.add_argument("--runs", type=pathlib.Path, default=RUNS, help="the rows' run folders")
@@ -233,7 +240,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "run":
         for resolution in args.resolution:
             for re in args.re:
-                record = run(resolution, re, args.runs, args.store)
+                record = run(resolution, re, args.runs, args.store, parse_assignments(args.set))
                 print(
                     f"Re {re:g}, D/dx {resolution}: status {record['status']}, "
                     f"{record['steps']} steps in {record['wall_time_s']:.0f} s",
