@@ -25,7 +25,17 @@ def test_taylor_green_converges():
 @pytest.mark.parametrize("t_end", [1.0, 10.0])
 def test_poiseuille_proper_no_slip(t_end):
     m = jaxsph.run("poiseuille", nx=20, t_end=t_end).summary["metrics"]
-    assert m["u_linf_error_over_umax"] <= 0.01
+    assert m["u_linf_error_over_umax"] <= 0.005  # 0.26 % and 0.29 % (docs/validation/core.md)
+
+
+def test_poiseuille_steady_error_converges_at_second_order():
+    """The tensor-renormalised Laplacian keeps the sheared rows' curvature, so the steady error
+    falls at about order 2 (0.29 % -> 0.066 %); the trace factor stalled (0.77 -> 0.55 %)."""
+    errors = [
+        jaxsph.run("poiseuille", nx=nx).summary["metrics"]["u_linf_error_over_umax"]
+        for nx in (20, 40)
+    ]
+    assert errors[0] / errors[1] > 2**1.5
 
 
 def test_lid_driven_cavity_re100_nx50():
