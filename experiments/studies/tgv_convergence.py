@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import analytic, driver, integrate, neighbors, operators, scenes
+from jaxsph import analytic, bench, driver, scenes
 from jaxsph.cli import parse_assignments
 from jaxsph.scenes.taylor_green import kinetic_energy_error
 
@@ -80,11 +80,7 @@ def laplacian_deficit(nx: int, overrides: dict) -> float:
     error, second order in h); the decay rate is too slow by that fraction."""
     scene = scenes.build("taylor-green", {"nx": nx, "snapshots": 0, **overrides})
     config, state = scene.config, scene.state
-    nbrs = neighbors.find_neighbors(config, state.position, state.active)
-    pairs = operators.pair_geometry(config, state.position, nbrs)
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = integrate.particle_volume(config, state, rho, scene.params)
-    coefficient = operators.laplacian_coefficients(config, pairs, volume)
+    _, pairs, _, coefficient = bench.kernel_inputs(config, state, scene.params)
     u = state.velocity
     lap = np.asarray(jnp.sum(coefficient[..., None] * (u[:, None, :] - pairs.gather(u)), axis=1))
     u = np.asarray(u)

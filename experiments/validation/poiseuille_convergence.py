@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import boundaries, driver, integrate, neighbors, operators, scenes
+from jaxsph import bench, boundaries, driver, integrate, scenes
 from jaxsph.diagnostics import MeasurementWarning
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
@@ -79,11 +79,7 @@ def row_laplacians(moment: str) -> list[tuple[float, float]]:
         scene = scenes.build("poiseuille", values)
         state = driver.simulate(scene).final
     config = scene.config
-    nbrs = neighbors.find_neighbors(config, state.position, state.active)
-    pairs = operators.pair_geometry(config, state.position, nbrs)
-    rho = operators.summation_density(config, pairs, state.mass, state.active)
-    volume, _ = integrate.particle_volume(config, state, rho, scene.params)
-    coefficient = operators.laplacian_coefficients(config, pairs, volume)
+    _, pairs, _, coefficient = bench.kernel_inputs(config, state, scene.params)
     y = state.position[:, 1]
     profile = jnp.stack([4.0 * y * (1.0 - y), jnp.zeros_like(y)], -1)
     exact = eqx.tree_at(lambda s: s.velocity, state, profile)
