@@ -59,8 +59,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import io
+from jaxsph import io, shifting
 from jaxsph.checkpoint import Checkpoint, CheckpointWarning, find_checkpoint, write_checkpoint
+from jaxsph.diagnostics import MeasurementWarning
 from jaxsph.health import raised_capacities, status_message
 from jaxsph.integrate import rollout, vorticity
 from jaxsph.neighbors import sort_by_cell
@@ -459,6 +460,7 @@ def simulate(
         "status": message,
         "cg_residual_max": float(history["cg_residual"].max(initial=0)),
         "density_error_max": float(history["density_error"].max(initial=0)),
+        **shift_check(scene, history),
         "device": str(jax.devices()[0]),
         "jax_version": jax.__version__,
         **io.code_version(),
@@ -482,6 +484,43 @@ def simulate(
     if status and throw:
         raise SimulationError(message, result)
     return result
+
+
+def shift_check(scene: Scene, history: dict) -> dict:
+    """How hard the particle shift worked over a run: ``shift_capped_fraction``, the fraction
+    of fluid particle-steps whose shift was cut to ``shifting.MAX_SHIFT_OVER_DX`` dx, and
+    ``shift_rms_over_dx``, the mean over the steps of the rms shift in units of dx (0 without
+    shifting); ``shift_warning``, issued as a ``MeasurementWarning`` too, where the capped
+    fraction exceeds ``shifting.CAPPED_WARN_FRACTION``.
+
+    Xu's shift is an explicit step of size ``shift_coefficient x U_max dt``; above a size the
+    step over-shoots and only the cap holds the particles: the shift then grows several times
+    faster than dt and the results depend on the time step (at the cylinder's D/dx 8, Re 100
+    and cfl 0.25, 19 % of the fluid capped and St 3.5 % below its value at cfl 0.125:
+    docs/validation/cylinder.md, "Order in time")."""
+    capped = np.asarray(history["shift_capped"], float)
+    rms = np.asarray(history["shift_rms"], float)
+    out = {
+        "shift_capped_fraction": float(capped.mean()) if capped.size else 0.0,
+        "shift_rms_over_dx": float(rms.mean()) if rms.size else 0.0,
+        "shift_warning": None,
+    }
+    if out["shift_capped_fraction"] <= shifting.CAPPED_WARN_FRACTION:
+        return out
+    worst = int(np.argmax(capped))
+    values = scene.values
+    out["shift_warning"] = (
+        f"the particle shift hit its cap ({shifting.MAX_SHIFT_OVER_DX:g} dx) in "
+        f"{out['shift_capped_fraction']:.1%} of the fluid particle-steps (at most "
+        f"{capped[worst]:.1%}, at t = {float(history['time'][worst]):.6g}): the explicit shift "
+        f"over-shoots at shift_coefficient {values.get('shift_coefficient')} and cfl "
+        f"{values.get('cfl')}, and the results then depend on the time step; a lower "
+        "shift_coefficient x cfl keeps it under the cap"
+    )
+    warnings.warn(
+        f"{scene.name}: {out['shift_warning']}", MeasurementWarning, stacklevel=_outside_jaxsph()
+    )
+    return out
 
 
 @contextlib.contextmanager

@@ -64,6 +64,8 @@ class StepDiagnostics(eqx.Module):
     channel's x-momentum balance (``channel_balance``; zero without ``balance_sections``).
     ``wake_volume_velocity`` and ``wake_volume`` are the per-bin sums of ``Config.wake_probe``
     (``diagnostics.line_sums``; length 0 without a probe), kept as [steps, bins] series.
+    ``shift_capped`` is the fraction of fluid particles whose shift was cut to the cap and
+    ``shift_rms`` the rms shift over dx (both zero without shifting).
     """
 
     PROFILES = ("wake_volume_velocity", "wake_volume")
@@ -82,6 +84,8 @@ class StepDiagnostics(eqx.Module):
     channel_momentum: Float[Array, ""]
     wake_volume_velocity: Float[Array, " b"]
     wake_volume: Float[Array, " b"]
+    shift_capped: Float[Array, ""]
+    shift_rms: Float[Array, ""]
     status: Array
 
     def series(self) -> dict[str, ArrayLike]:
@@ -163,7 +167,8 @@ def shift_particles(
     the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions; no shift carries a
     particle across a solid's surface (``shifting.stop_at_surfaces``). The step's pairs,
     volumes and correction matrices are those of x^{n+1/2}, so the shift needs no pair
-    geometry of its own. Returns (shifted positions, velocity, pressure).
+    geometry of its own. Returns (shifted positions, velocity, pressure, (fraction of fluid
+    particles whose shift was capped, rms shift / dx)).
 
     The second-order transfer takes its Hessian from the predictor's Laplacian pair terms of
     u^n (one step old: an O(dt) change of an O(|dr|^2) term)."""
@@ -173,7 +178,7 @@ def shift_particles(
     speed2 = jnp.max(jnp.where(fluid, jnp.sum(velocity**2, -1), 0.0))
     # double where: d sqrt(x)/dx is infinite at x = 0 (a fluid at rest, e.g. the cylinder's start)
     speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
-    shift = shifting.shifting_displacement(
+    shift, capped = shifting.shifting_displacement(
         pairs,
         fluid,
         speed,
@@ -189,10 +194,16 @@ def shift_particles(
     )
     if config.shifting_order == 2:
         shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, shift)
+    n_fluid = jnp.maximum(jnp.sum(fluid), 1)
+    stats = (
+        jnp.sum(capped) / n_fluid,
+        jnp.sqrt(jnp.sum(shift**2) / n_fluid) / config.dx,
+    )
     return (
         state.position + shift,
         jnp.where(fluid[:, None], shifted_u, velocity),
         jnp.where(fluid, shifted_p, pressure),
+        stats,
     )
 
 
@@ -292,8 +303,9 @@ def make_step(config: Config):
         u_new = jnp.where(fluid[:, None], u_star + dt * a_p, state.velocity)
         # the forces below use p and the pairs at x^{n+1/2}; the state carries the transfer
         x_shifted, p_new = state.position, p
+        shift_stats = (jnp.zeros((), dtype=x_half.dtype),) * 2
         if config.shifting:
-            x_shifted, u_new, p_new = shift_particles(
+            x_shifted, u_new, p_new, shift_stats = shift_particles(
                 config, state, pairs, solids, params, volume, correction, lap_terms, u_new, p
             )
         x_new = x_shifted + 0.5 * dt * u_new
@@ -375,6 +387,8 @@ def make_step(config: Config):
             channel_momentum=balance[2],
             wake_volume_velocity=wake[0],
             wake_volume=wake[1],
+            shift_capped=shift_stats[0],
+            shift_rms=shift_stats[1],
             status=new.status,
         )
         return new, diag
@@ -401,6 +415,8 @@ def skipped_diagnostics(config: Config, state: State) -> StepDiagnostics:
         channel_momentum=zero,
         wake_volume_velocity=bins,
         wake_volume=bins,
+        shift_capped=zero,
+        shift_rms=zero,
         status=state.status,
     )
 

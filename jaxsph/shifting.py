@@ -32,6 +32,10 @@ from jaxtyping import Array, Bool, Float
 from jaxsph.operators import Pairs, difference_gradient
 
 MAX_SHIFT_OVER_DX = 0.2
+# a run whose shifts hit the cap more often than this (fraction of fluid particle-steps) is
+# warned: the explicit shift is then unstable and held by the cap, and the results depend on the
+# time step (docs/validation/cylinder.md, "Order in time")
+CAPPED_WARN_FRACTION = 0.25
 
 
 def shifting_displacement(
@@ -43,8 +47,9 @@ def shifting_displacement(
     dx: float,
     *,
     taper_radius: float | None = None,
-) -> Float[Array, "n 2"]:
-    """Xu et al. (2009) shifting vector dr_i for fluid particles (zero for others).
+) -> tuple[Float[Array, "n 2"], Bool[Array, " n"]]:
+    """Xu et al. (2009) shifting vector dr_i for fluid particles (zero for others), and which
+    fluid particles' shifts were cut to ``MAX_SHIFT_OVER_DX * dx``.
 
     With ``taper_radius`` = r_c, every pair is weighted by t_ij = (1 - (r_ij / r_c)^2)^2, also
     in the mean distance rbar_i = sum t r / sum t: the displacement is then a continuous
@@ -68,7 +73,7 @@ def shifting_displacement(
     big = norm2 > cap**2
     safe_norm = jnp.sqrt(jnp.where(big, norm2, 1.0))
     shift = jnp.where(big[:, None], shift * (cap / safe_norm)[:, None], shift)
-    return jnp.where(fluid[:, None], shift, 0.0)
+    return jnp.where(fluid[:, None], shift, 0.0), big & fluid
 
 
 def stop_at_surfaces(

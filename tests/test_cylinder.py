@@ -376,10 +376,10 @@ def test_no_shift_carries_a_particle_across_a_surface(small):
         rho = operators.summation_density(config, pairs, state.mass, state.active)
         volume, _ = integrate.particle_volume(config, state, rho, params)
         solids = boundaries.solid_geometry(config.solids, state.position)
-        x, _, _ = integrate.shift_particles(
+        x, _, _, _ = integrate.shift_particles(
             config, state, pairs, solids, params, volume, None, None, state.velocity, state.pressure
         )
-        raw = shifting.shifting_displacement(
+        raw, _ = shifting.shifting_displacement(
             pairs, fluid, jnp.asarray(1.0), params.dt, params.shift_coefficient, config.dx
         )
         return x - state.position, raw
