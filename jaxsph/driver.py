@@ -460,7 +460,7 @@ def simulate(
         "status": message,
         "cg_residual_max": float(history["cg_residual"].max(initial=0)),
         "density_error_max": float(history["density_error"].max(initial=0)),
-        **shift_check(scene, history),
+        **shift_check(scene, history, warn=not status),
         "device": str(jax.devices()[0]),
         "jax_version": jax.__version__,
         **io.code_version(),
@@ -486,12 +486,13 @@ def simulate(
     return result
 
 
-def shift_check(scene: Scene, history: dict) -> dict:
+def shift_check(scene: Scene, history: dict, *, warn: bool = True) -> dict:
     """How hard the particle shift worked over a run: ``shift_capped_fraction``, the fraction
     of fluid particle-steps whose shift was cut to ``shifting.MAX_SHIFT_OVER_DX`` dx, and
     ``shift_rms_over_dx``, the mean over the steps of the rms shift in units of dx (0 without
     shifting); ``shift_warning``, issued as a ``MeasurementWarning`` too, where the capped
-    fraction exceeds ``shifting.CAPPED_WARN_FRACTION``.
+    fraction exceeds ``shifting.CAPPED_WARN_FRACTION`` (with ``warn``: not for a run that
+    stopped unhealthy, whose last step is not a shift).
 
     Xu's shift is an explicit step of size ``shift_coefficient x U_max dt``; above a size the
     step over-shoots and only the cap holds the particles: the shift then grows several times
@@ -505,7 +506,7 @@ def shift_check(scene: Scene, history: dict) -> dict:
         "shift_rms_over_dx": float(rms.mean()) if rms.size else 0.0,
         "shift_warning": None,
     }
-    if out["shift_capped_fraction"] <= shifting.CAPPED_WARN_FRACTION:
+    if not warn or out["shift_capped_fraction"] <= shifting.CAPPED_WARN_FRACTION:
         return out
     worst = int(np.argmax(capped))
     values = scene.values

@@ -194,11 +194,8 @@ def shift_particles(
     )
     if config.shifting_order == 2:
         shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, shift)
-    n_fluid = jnp.maximum(jnp.sum(fluid), 1)
-    stats = (
-        jnp.sum(capped) / n_fluid,
-        jnp.sqrt(jnp.sum(shift**2) / n_fluid) / config.dx,
-    )
+    n_fluid = jnp.maximum(jnp.sum(fluid), 1).astype(shift.dtype)
+    stats = (jnp.sum(capped) / n_fluid, jnp.sqrt(jnp.sum(shift**2) / n_fluid) / config.dx)
     return (
         state.position + shift,
         jnp.where(fluid[:, None], shifted_u, velocity),

@@ -228,6 +228,40 @@ def test_vorticity_of_the_taylor_green_field_converges_at_second_order():
     assert errors[0] / errors[1] > 3.5  # second order: 4
 
 
+def test_runs_report_how_often_the_shift_hit_its_cap():
+    """Xu's shift is an explicit step of size C U dt: from a lattice jittered by 0.1 dx the
+    first step of C 0.05 shifts exactly twice as far (rms) as C 0.025, neither capped; C 1 at
+    cfl 1 over-shoots, the cap cuts a large fraction of the shifts and the run warns."""
+    from jaxsph import shifting
+    from jaxsph.diagnostics import MeasurementWarning
+
+    base = {"nx": 16, "t_end": 0.1, "shifting": True}
+    summaries = {}
+    for coefficient, cfl in ((0.025, 0.25), (0.05, 0.25), (1.0, 1.0)):
+        values = {**base, "shift_coefficient": coefficient, "cfl": cfl}
+        scene = scenes.perturbed(scenes.build("taylor-green", values), 0.1, 3)
+        if coefficient < 1:
+            result = driver.simulate(scene)
+        else:
+            with pytest.warns(MeasurementWarning, match="the particle shift hit its cap"):
+                result = driver.simulate(scene)
+        summaries[coefficient] = result.summary
+        first = (float(result.history["shift_capped"][0]), float(result.history["shift_rms"][0]))
+        print(
+            f"C {coefficient}, cfl {cfl}: first step capped, rms/dx {first};",
+            {k: result.summary[k] for k in ("shift_capped_fraction", "shift_rms_over_dx")},
+        )
+        summaries[coefficient]["first"] = first
+    low, high, over = summaries[0.025], summaries[0.05], summaries[1.0]
+    assert low["first"][0] == high["first"][0] == 0.0
+    np.testing.assert_allclose(high["first"][1], 2 * low["first"][1], rtol=1e-9)
+    assert low["shift_warning"] is None and high["shift_warning"] is None
+    assert over["shift_capped_fraction"] > shifting.CAPPED_WARN_FRACTION
+    assert "cfl 1.0" in over["shift_warning"]
+    # the cap bounds every shift, so the rms cannot exceed it
+    assert over["first"][1] <= shifting.MAX_SHIFT_OVER_DX * (1 + 1e-12)
+
+
 def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
     """TGV Re 100, nx 32, shifting on, cfl 0.25, t = 2: the first-order Taylor transfer of
     the shifted velocities drops |dr|^2/4 lap u every step, a negative viscosity, so the

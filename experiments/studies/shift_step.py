@@ -13,8 +13,9 @@ C and cfl, plus two variants at a fixed rate of shifting per unit time, set in t
 
 Each row records St, Cd, L/D, the fraction of fluid particle-steps whose shift hit the cap
 and the rms shift per step over dx, both over the averaging window (``shift_capped``,
-``shift_rms`` of the time history). Writes docs/figures/shift_step.json (``--out``);
-``--table FILE`` prints the markdown table of a stored record.
+``shift_rms`` of the time history), with the commit it ran on. Writes
+docs/figures/shift_step.json (``--out``; ``--append`` adds rows to it); ``--table FILE``
+prints the markdown table of a stored record.
 
     python experiments/studies/shift_step.py                 # every row (about 50 min, 2 cores)
     python experiments/studies/shift_step.py --rows 0 1      # some rows
@@ -60,6 +61,8 @@ ROWS = (
     (40, 0.2, 0.125, None),
     (40, 0.05, 0.25, None),
     (40, 0.05, 0.125, None),
+    (40, 0.1, 0.25, None),
+    (40, 0.1, 0.125, None),
 )
 PERTURBATION, SEED = 1e-3, 1  # the Re 100 member: fluid displaced by 1e-3 dx
 
@@ -104,7 +107,7 @@ def two_substeps(config, state, pairs, solids, params, volume, correction, lap_t
     shifted_u, shifted_p = shifting.taylor_correct(pairs, correction, volume, total, u, p)
     if config.shifting_order == 2:
         shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, total)
-    n_fluid = jnp.maximum(jnp.sum(fluid), 1)
+    n_fluid = jnp.maximum(jnp.sum(fluid), 1).astype(total.dtype)
     stats = (jnp.sum(capped) / n_fluid, jnp.sqrt(jnp.sum(total**2) / n_fluid) / config.dx)
     return (
         state.position + total,
@@ -147,6 +150,7 @@ def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dic
         "shift_capped_window": float(np.mean(np.asarray(history["shift_capped"])[late])),
         "shift_rms_window": float(np.mean(np.asarray(history["shift_rms"])[late])),
         "wall_time_s": round(time.perf_counter() - start, 1),
+        **io.code_version(),
     }
 
 
@@ -172,13 +176,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rows", type=int, nargs="+", help="indices into ROWS (default: all)")
     parser.add_argument("--out", type=pathlib.Path, default=OUT)
+    parser.add_argument("--append", action="store_true", help="add the rows to --out's")
     parser.add_argument("--table", type=pathlib.Path, help="print the table of a stored record")
     args = parser.parse_args()
     if args.table:
         print_table(json.loads(args.table.read_text()))
         return
-    record = {"command": "python experiments/studies/shift_step.py", **io.code_version()}
-    record["rows"] = []
+    record = {"command": "python experiments/studies/shift_step.py", "rows": []}
+    if args.append:
+        record = json.loads(args.out.read_text())
     for index in args.rows if args.rows is not None else range(len(ROWS)):
         row = run_row(*ROWS[index])
         print(json.dumps(row), flush=True)
