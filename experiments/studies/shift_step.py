@@ -123,6 +123,10 @@ def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dic
     if re == 100:
         scene = scenes.perturbed(scene, PERTURBATION, SEED)
     original = integrate.shift_particles
+    # the driver keeps one compiled program per configuration, traced with the shift of the
+    # first row that built it: a variant needs its own trace, and the next row the original's
+    if variant is not None:
+        driver._COMPILED.clear()
     integrate.shift_particles = {
         None: original,
         "every-other": every_other(original),
@@ -135,8 +139,14 @@ def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dic
             result = driver.simulate(scene, throw=False)
     finally:
         integrate.shift_particles = original
+        if variant is not None:
+            driver._COMPILED.clear()
     history, metrics = result.history, result.summary["metrics"]
     late = np.asarray(history["time"]) > values["t_end"] - values["average_window"]
+
+    def window_mean(name):  # None for a run that stopped before the window
+        return float(np.mean(np.asarray(history[name])[late])) if late.any() else None
+
     return {
         "re": re,
         "shift_coefficient": coefficient,
@@ -147,8 +157,8 @@ def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dic
         "strouhal": metrics.get("strouhal"),
         "cd_mean": metrics.get("cd_mean"),
         "wake_length_over_d": metrics.get("wake_length_over_d"),
-        "shift_capped_window": float(np.mean(np.asarray(history["shift_capped"])[late])),
-        "shift_rms_window": float(np.mean(np.asarray(history["shift_rms"])[late])),
+        "shift_capped_window": window_mean("shift_capped"),
+        "shift_rms_window": window_mean("shift_rms"),
         "wall_time_s": round(time.perf_counter() - start, 1),
         **io.code_version(),
     }
@@ -163,12 +173,12 @@ def print_table(record: dict) -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in record["rows"]:
         ok = r["status"] == "ok"
+        capped = "-" if r["shift_capped_window"] is None else f"{r['shift_capped_window']:.1%}"
         print(
             f"| {r['re']} | {r['shift_coefficient']:g} | {r['cfl']:g} | {r['variant'] or ''} "
             f"| {r['shift_coefficient'] * r['cfl']:.4g} "
             f"| {fmt(r['strouhal'], 4) if ok else r['status'][:40]} | {fmt(r['cd_mean'], 3)} "
-            f"| {fmt(r['wake_length_over_d'], 3)} | {r['shift_capped_window']:.1%} "
-            f"| {r['shift_rms_window']:.4f} |"
+            f"| {fmt(r['wake_length_over_d'], 3)} | {capped} | {fmt(r['shift_rms_window'], 4)} |"
         )
 
 
