@@ -496,9 +496,9 @@ def shift_check(scene: Scene, history: dict, *, warn: bool = True) -> dict:
 
     Xu's shift is an explicit step of size ``shift_coefficient x U_max dt``; above a size the
     step over-shoots and only the cap holds the particles: the shift then grows several times
-    faster than dt and the results depend on the time step (at the cylinder's D/dx 8, Re 100
-    and cfl 0.25, 19 % of the fluid capped and St 3.5 % below its value at cfl 0.125:
-    docs/validation/cylinder.md, "Order in time")."""
+    faster than dt and the results depend on the size of its step (at the cylinder's D/dx 8,
+    Re 100 and cfl 0.25, 20 % of the shifts capped and St 3 % below its value at cfl 0.125:
+    docs/validation/cylinder.md, "The term: the size of one shift step")."""
     capped = np.asarray(history["shift_capped"], float)
     rms = np.asarray(history["shift_rms"], float)
     out = {
@@ -515,7 +515,7 @@ def shift_check(scene: Scene, history: dict, *, warn: bool = True) -> dict:
         f"{out['shift_capped_fraction']:.1%} of the fluid particle-steps (at most "
         f"{capped[worst]:.1%}, at t = {float(history['time'][worst]):.6g}): the explicit shift "
         f"over-shoots at shift_coefficient {values.get('shift_coefficient')} and cfl "
-        f"{values.get('cfl')}, and the results then depend on the time step; a lower "
+        f"{values.get('cfl')}, and the results then depend on the size of its step; a lower "
         "shift_coefficient x cfl keeps it under the cap"
     )
     warnings.warn(

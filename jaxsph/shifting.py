@@ -22,6 +22,12 @@ t = 2) it adds the diffusion back and over-shoots, the decay turning from too sl
 order's anti-diffusion happens to offset the explicit viscous step (docs/validation/core.md).
 So ``Config`` and the scenes default to order 1, except the cylinder scene (cfl 0.25), whose
 default is 2 (its ``fast`` preset, cfl 0.5, sets 1).
+
+The shift is an explicit step of size ``C U_max dt``: past a size (on the cylinder, C x cfl
+between 0.025 and 0.05) each step over-corrects the disorder it answers, and only the cap holds
+the particles. The results then depend on C x cfl, so on dt at fixed C; runs report the
+fraction of capped shifts and warn above ``CAPPED_WARN_FRACTION`` (docs/validation/
+cylinder.md, "The term: the size of one shift step").
 """
 
 from __future__ import annotations
@@ -33,8 +39,8 @@ from jaxsph.operators import Pairs, difference_gradient
 
 MAX_SHIFT_OVER_DX = 0.2
 # a run whose shifts hit the cap more often than this (fraction of fluid particle-steps) is
-# warned: the explicit shift is then unstable and held by the cap, and the results depend on the
-# time step (docs/validation/cylinder.md, "Order in time")
+# warned: the explicit shift then over-shoots, held by the cap, and the results depend on its
+# step size (the default cylinder, cfl 0.25, sits at 0.20: docs/validation/cylinder.md)
 CAPPED_WARN_FRACTION = 0.25
 
 

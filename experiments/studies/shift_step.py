@@ -177,7 +177,8 @@ def print_table(record: dict) -> None:
         print(
             f"| {r['re']} | {r['shift_coefficient']:g} | {r['cfl']:g} | {r['variant'] or ''} "
             f"| {r['shift_coefficient'] * r['cfl']:.4g} "
-            f"| {fmt(r['strouhal'], 4) if ok else r['status'][:40]} | {fmt(r['cd_mean'], 3)} "
+            f"| {fmt(r['strouhal'], 4) if ok else r['status'].split(':')[0]} "
+            f"| {fmt(r['cd_mean'], 3)} "
             f"| {fmt(r['wake_length_over_d'], 3)} | {capped} | {fmt(r['shift_rms_window'], 4)} |"
         )
 
