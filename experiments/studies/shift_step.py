@@ -4,7 +4,8 @@ Xu's shift moves a particle by ``C U_max dt sum_j (rbar/r_ij)^2 n_ij`` per step:
 smaller dt also makes each shift step smaller. This study separates the two: D/dx 8 in the
 default 4 D + 8 D x 10 D channel, Re 100 kicked (St and Cd over t = 25-45, one member
 perturbed by 1e-3 dx) and Re 40 (L/D and Cd over t = 30-40), over a grid of shift coefficient
-C and cfl, plus two variants at a fixed rate of shifting per unit time, set in this script:
+C and cfl, Re 60 and 150 kicked (t = 30-60) at two C, plus two variants at a fixed rate of
+shifting per unit time, set in this script:
 
 - ``every-other``: the shift of 2 dt applied on every other step only (the step size of
   cfl 2c at cfl c);
@@ -44,6 +45,8 @@ OUT = pathlib.Path(__file__).parents[2] / "docs" / "figures" / "shift_step.json"
 CASES = {
     100: {"re": 100, "resolution": 8, "kick": 1.0, "t_end": 45.0, "average_window": 20.0},
     40: {"re": 40, "resolution": 8, "t_end": 40.0, "average_window": 10.0},
+    60: {"re": 60, "resolution": 8, "kick": 1.0, "t_end": 60.0, "average_window": 30.0},
+    150: {"re": 150, "resolution": 8, "kick": 1.0, "t_end": 60.0, "average_window": 30.0},
 }
 # (Re, shift coefficient, cfl, variant)
 ROWS = (
@@ -63,6 +66,10 @@ ROWS = (
     (40, 0.05, 0.125, None),
     (40, 0.1, 0.25, None),
     (40, 0.1, 0.125, None),
+    (60, 0.2, 0.25, None),
+    (60, 0.05, 0.25, None),
+    (150, 0.2, 0.25, None),
+    (150, 0.05, 0.25, None),
 )
 PERTURBATION, SEED = 1e-3, 1  # the Re 100 member: fluid displaced by 1e-3 dx
 
@@ -120,7 +127,7 @@ def two_substeps(config, state, pairs, solids, params, volume, correction, lap_t
 def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dict:
     values = {**CASES[re], "shift_coefficient": coefficient, "cfl": cfl, "snapshots": 0}
     scene = scenes.build("cylinder", values)
-    if re == 100:
+    if "kick" in CASES[re]:
         scene = scenes.perturbed(scene, PERTURBATION, SEED)
     original = integrate.shift_particles
     # the driver keeps one compiled program per configuration, traced with the shift of the
