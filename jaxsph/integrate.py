@@ -194,14 +194,19 @@ def shift_particles(
     )
     if config.shifting_order == 2:
         shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, shift)
-    n_fluid = jnp.maximum(jnp.sum(fluid), 1).astype(shift.dtype)
-    stats = (jnp.sum(capped) / n_fluid, jnp.sqrt(jnp.sum(shift**2) / n_fluid) / config.dx)
     return (
         state.position + shift,
         jnp.where(fluid[:, None], shifted_u, velocity),
         jnp.where(fluid, shifted_p, pressure),
-        stats,
+        shift_statistics(fluid, capped, shift, config.dx),
     )
+
+
+def shift_statistics(fluid, capped, shift, dx: float):
+    """The step's ``shift_capped`` and ``shift_rms``: the fraction of the fluid whose shift
+    was capped, and the rms shift of the fluid over dx."""
+    n_fluid = jnp.maximum(jnp.sum(fluid), 1).astype(shift.dtype)
+    return jnp.sum(capped) / n_fluid, jnp.sqrt(jnp.sum(shift**2) / n_fluid) / dx
 
 
 def pressure_rows(config: Config, state: State, nbrs) -> dict:

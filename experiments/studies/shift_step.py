@@ -114,13 +114,11 @@ def two_substeps(config, state, pairs, solids, params, volume, correction, lap_t
     shifted_u, shifted_p = shifting.taylor_correct(pairs, correction, volume, total, u, p)
     if config.shifting_order == 2:
         shifted_u = shifted_u + shifting.second_order_transfer(pairs, lap_terms, total)
-    n_fluid = jnp.maximum(jnp.sum(fluid), 1).astype(total.dtype)
-    stats = (jnp.sum(capped) / n_fluid, jnp.sqrt(jnp.sum(total**2) / n_fluid) / config.dx)
     return (
         state.position + total,
         jnp.where(fluid[:, None], shifted_u, u),
         jnp.where(fluid, shifted_p, p),
-        stats,
+        integrate.shift_statistics(fluid, capped, total, config.dx),
     )
 
 
