@@ -129,6 +129,18 @@ def velocity_laplacian_terms(state: State, pairs, lap_coeff, walls):
     return lap_coeff[..., None] * du
 
 
+def viscous_laplacian(config: Config, state: State, pairs, lap_coeff, walls):
+    """(pair terms c_ij (u_i - u_j), <lap u>_i): the viscous Laplacian of the velocity, to
+    fourth order in h where ``config.laplacian_order`` is 4 and the support is all fluid
+    (docs/validation/core.md)."""
+    terms = velocity_laplacian_terms(state, pairs, lap_coeff, walls)
+    laplacian = jnp.sum(terms, axis=1)
+    if config.laplacian_order == 4:
+        interior = state.is_fluid & jnp.all(~pairs.mask | pairs.gather(state.is_fluid), axis=1)
+        laplacian = operators.fourth_order_laplacian(pairs, lap_coeff, laplacian, interior)
+    return terms, laplacian
+
+
 def body_reference_pressure(state: State, pairs, pressure, body_j):
     """Mean pressure of a body's particles over the fluid-body pairs (their pressure is
     extrapolated from the fluid): the constant subtracted before the momentum exchange.
@@ -255,16 +267,16 @@ def make_step(config: Config):
 
         # 1. predictor
         force = params.body_force[None, :] if config.body_force else 0.0
-        lap_terms = velocity_laplacian_terms(state, pairs, lap_coeff, walls)
+        lap_terms, lap_u = viscous_laplacian(config, state, pairs, lap_coeff, walls)
         if config.viscous_order == 2:
             # explicit midpoint: the Laplacian of u^{n+1/2}; the pressure left out of the
             # half step adds nu dt/2 <lap grad p>, a gradient, which the projection removes
-            u_mid = state.velocity + 0.5 * dt * (params.viscosity * jnp.sum(lap_terms, 1) + force)
+            u_mid = state.velocity + 0.5 * dt * (params.viscosity * lap_u + force)
             u_mid = jnp.where(fluid[:, None], u_mid, state.velocity)
             mid = eqx.tree_at(lambda s: s.velocity, state, u_mid)
-            lap_terms = velocity_laplacian_terms(mid, pairs, lap_coeff, walls)
+            lap_terms, lap_u = viscous_laplacian(config, mid, pairs, lap_coeff, walls)
         visc_terms = params.viscosity * lap_terms
-        accel = jnp.sum(visc_terms, axis=1) + force
+        accel = params.viscosity * lap_u + force
         u_star = state.velocity + dt * accel
         u_star = jnp.where(fluid[:, None], u_star, state.velocity)
 

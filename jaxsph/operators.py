@@ -237,6 +237,35 @@ def laplacian_coefficients(
     return coefficient * tensor_pair_factors(pairs, coefficient, kappa)
 
 
+def smoothing_error_factor(pairs: Pairs, coefficient: Float[Array, "n k"]) -> Float[Array, " n"]:
+    """beta_i = -1/64 sum_j c_ij |r_ij|^4, the leading smoothing error of the Laplacian:
+    <lap f>_i = lap f + beta_i lap^2 f + O(h^4) where the support is isotropic.
+
+    From the Taylor expansion of sum_j c_ij (f_i - f_j): with the second moment exact
+    (-1/2 sum_j c_ij r_ij (x) r_ij = I) the next even term is -1/24 sum_j c_ij (r_ij . grad)^4 f,
+    whose isotropic part is the fourth moment / 64 times the biharmonic. Positive (c_ij <= 0).
+    """
+    r2 = jnp.where(pairs.mask, pairs.dist**2, 0.0)
+    return -jnp.sum(coefficient * r2**2, axis=1) / 64.0
+
+
+def fourth_order_laplacian(
+    pairs: Pairs,
+    coefficient: Float[Array, "n k"],
+    laplacian: Float[Array, "n ..."],
+    interior: Bool[Array, " n"],
+) -> Float[Array, "n ..."]:
+    """<lap f>_i - beta_i <lap <lap f>>_i: the Laplacian with its leading smoothing error
+    removed (``smoothing_error_factor``; a defect correction, fourth order in h on an
+    isotropic support), given ``laplacian`` = <lap f> at every particle. Applied where
+    ``interior`` (the whole support has a valid <lap f>), the plain Laplacian elsewhere."""
+    beta = smoothing_error_factor(pairs, coefficient)
+    expand = (...,) + (None,) * (laplacian.ndim - 1)
+    c = coefficient[expand]
+    twice = jnp.sum(c * (laplacian[:, None] - pairs.gather(laplacian)), axis=1)
+    return laplacian - jnp.where(interior, beta, 0.0)[expand] * twice
+
+
 def _det3(m: Float[Array, "n 3 3"]) -> Float[Array, " n"]:
     """Determinants of a batch of 3 x 3 matrices."""
     return (

@@ -109,6 +109,9 @@ class Config:
             particle, exact for quadratics where the arrangement is isotropic) or "tensor"
             (a 2 x 2 factor per particle, the whole second moment: also on sheared or
             disordered arrangements).
+        laplacian_order: order in h of the viscous Laplacian: 2 (the Morris form above) or 4
+            (minus its leading smoothing error, ``operators.fourth_order_laplacian``, where the
+            whole support is fluid; second order next to walls and buffers).
         solids: geometry of the solid walls (signed distance functions); empty when none.
         wall_velocity_model: "proper" (zero velocity on the wall surface, Morris et al. 1997
             extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
@@ -151,6 +154,7 @@ class Config:
     gradient_model: str = "corrected"
     laplacian_renormalised: bool = True
     laplacian_moment: str = "trace"
+    laplacian_order: int = 2
     solids: tuple[AbstractSolid, ...] = ()
     wall_velocity_model: str = "proper"
     shifting: bool = False
@@ -223,6 +227,9 @@ class Config:
             )
         _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
         _check(self.viscous_order in (1, 2), "viscous_order", "1 or 2", self.viscous_order)
+        _check(
+            self.laplacian_order in (2, 4), "laplacian_order", "2 or 4", self.laplacian_order
+        )
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(

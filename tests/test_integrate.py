@@ -310,3 +310,24 @@ def test_midpoint_viscous_predictor_removes_the_first_order_time_error():
             ratio = (errors[1] - errors[0]) / (errors[2] - errors[1])
             assert 1.4 < ratio < 2.8
     assert spread[2] < 0.1 * spread[1]
+
+
+def test_fourth_order_laplacian_removes_the_resolution_error_of_a_viscous_decay():
+    """TGV Re 10, nx 16, no shifting, t = 0.2 at dt = 0.002 with the midpoint predictor (the
+    time error gone: the test above): the kinetic energy decays 13 % too slowly with the
+    second-order Laplacian, its smoothing error; ``laplacian_order=4`` removes nearly all
+    of it (measured +0.134 and +0.015; docs/validation/core.md)."""
+    from jaxsph.scenes.taylor_green import kinetic_energy_error
+
+    errors = {}
+    for order in (2, 4):
+        values = {"nx": 16, "re": 10.0, "t_end": 0.2, "dt": 0.002, "shifting": False}
+        scene = scenes.build(
+            "taylor-green", {**values, "viscous_order": 2, "laplacian_order": order}
+        )
+        result = driver.simulate(scene)
+        assert result.summary["status"] == "ok"
+        errors[order] = float(kinetic_energy_error(scene.state, result.final, 10.0))
+    print("signed KE errors by Laplacian order", errors)
+    assert errors[2] > 0.1
+    assert abs(errors[4]) < 0.2 * errors[2]

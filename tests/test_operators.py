@@ -277,3 +277,51 @@ def test_shifts_stop_at_a_solid_surface_and_keep_their_other_part():
     )
     np.testing.assert_array_equal(limited[~cut], shift[~cut])
     np.testing.assert_allclose(along_limited[cut], -jnp.maximum(gap[cut], 0.0), atol=1e-14)
+
+
+def _lattice_mode_deficits(nx: int, moment: str) -> tuple[float, float]:
+    """1 - <L f, f> / <lap f, f> for f = sin(2 pi x) cos(2 pi y) on a periodic nx^2 lattice:
+    the plain Laplacian's and the fourth-order one's (``fourth_order_laplacian``)."""
+    dx = 1.0 / nx
+    config = Config(
+        capacity=nx * nx,
+        dx=dx,
+        lower=(0.0, 0.0),
+        upper=(1.0, 1.0),
+        periodic=(True, True),
+        laplacian_moment=moment,
+    )
+    x = jnp.asarray(lattice(nx, nx, dx))
+    _, pairs, _ = geometry(config, x, jnp.ones(nx * nx))
+    coeff = operators.laplacian_coefficients(config, pairs, jnp.full(nx * nx, dx * dx))
+    f = jnp.sin(2 * np.pi * x[:, 0]) * jnp.cos(2 * np.pi * x[:, 1])
+    plain = jnp.sum(coeff * (f[:, None] - pairs.gather(f)), axis=1)
+    fourth = operators.fourth_order_laplacian(pairs, coeff, plain, jnp.ones(nx * nx, bool))
+    exact = -8 * np.pi**2 * f
+    return tuple(float(1 - jnp.sum(lap * f) / jnp.sum(exact * f)) for lap in (plain, fourth))
+
+
+def test_fourth_order_laplacian_converges_at_fourth_order_on_the_lattice():
+    """The smoothing error of the Morris Laplacian on a Fourier mode falls as h^2; with
+    beta_i <lap <lap f>> subtracted it falls as h^4 or faster (tensor renormalisation, NX 12
+    and 24: plain 6.2e-2 and 1.6e-2, fourth order 5.1e-3 and 2.9e-4; measured)."""
+    errors = {nx: _lattice_mode_deficits(nx, "tensor") for nx in (12, 24)}
+    print({nx: f"plain {a:.2e}, fourth {b:.2e}" for nx, (a, b) in errors.items()})
+    plain_order = np.log2(errors[12][0] / errors[24][0])
+    fourth_order = np.log2(abs(errors[12][1]) / abs(errors[24][1]))
+    assert errors[12][0] > 0 and 1.7 < plain_order < 2.4  # too weak, second order
+    assert fourth_order > 3.5
+    assert abs(errors[24][1]) < 0.05 * errors[24][0]
+
+
+def test_fourth_order_laplacian_keeps_the_plain_one_outside_the_interior(jittered):
+    """Where ``interior`` is False (a support with walls or buffers) the particle keeps the
+    plain Laplacian exactly; elsewhere the correction acts."""
+    config, x, pairs, mass, rho, volume = jittered
+    coeff = operators.laplacian_coefficients(config, pairs, volume)
+    f = jnp.stack([jnp.sin(2 * np.pi * x[:, 0]), jnp.cos(2 * np.pi * x[:, 1])], -1)
+    plain = jnp.sum(coeff[..., None] * (f[:, None] - pairs.gather(f)), axis=1)
+    interior = jnp.arange(len(x)) % 2 == 0
+    fourth = operators.fourth_order_laplacian(pairs, coeff, plain, interior)
+    np.testing.assert_array_equal(fourth[~interior], plain[~interior])
+    assert float(jnp.min(jnp.abs(fourth[interior] - plain[interior]))) > 0

@@ -216,6 +216,13 @@ def numerics_parameters(
             choices=LAPLACIAN_MOMENTS,
         ),
         Parameter(
+            "laplacian_order",
+            2,
+            "order in h of the viscous Laplacian (4: minus its smoothing error, away from walls)",
+            int,
+            choices=(2, 4),
+        ),
+        Parameter(
             "cg_tol",
             0.0,
             "PPE relative tolerance (0 = 1e-8 in float64, 1e-4 in float32)",
@@ -501,6 +508,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         gradient_model=values["gradient_model"],
         laplacian_renormalised=values["laplacian_renormalised"],
         laplacian_moment=values["laplacian_moment"],
+        laplacian_order=values["laplacian_order"],
         wall_velocity_model=values.get("no_slip", "proper"),
         shifting=values["shifting"],
         shifting_taper=values["shifting_taper"],
