@@ -229,7 +229,8 @@ def laplacian_coefficients(
     coefficient = v_j * f_ij
     if not config.laplacian_renormalised:
         return coefficient
-    moment = jnp.sum(v_j * r_dot_grad, axis=1)  # -2 on a full, uniform support
+    # -1/2 trace of sum_j c_ij r_ij (x) r_ij, with the regularised c_ij: -2 on a full support
+    moment = 0.5 * jnp.sum(coefficient * pairs.dist**2, axis=1)
     safe = jnp.where(moment < 0, moment, -2.0)
     kappa = jnp.clip(-2.0 / safe, *KAPPA_RANGE)
     if config.laplacian_moment == "trace":

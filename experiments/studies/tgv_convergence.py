@@ -30,10 +30,9 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import analytic, bench, driver, scenes
+from jaxsph import analytic, bench, driver, integrate, scenes
 from jaxsph.cli import parse_assignments
 from jaxsph.scenes.taylor_green import kinetic_energy_error
 
@@ -81,9 +80,8 @@ def laplacian_deficit(nx: int, overrides: dict) -> float:
     scene = scenes.build("taylor-green", {"nx": nx, "snapshots": 0, **overrides})
     config, state = scene.config, scene.state
     _, pairs, _, coefficient = bench.kernel_inputs(config, state, scene.params)
-    u = state.velocity
-    lap = np.asarray(jnp.sum(coefficient[..., None] * (u[:, None, :] - pairs.gather(u)), axis=1))
-    u = np.asarray(u)
+    _, lap = integrate.viscous_laplacian(config, state, pairs, coefficient, None)
+    lap, u = np.asarray(lap), np.asarray(state.velocity)
     return float(1.0 - np.sum(lap * u) / np.sum(-8 * math.pi**2 * u * u))
 
 
