@@ -175,12 +175,13 @@ def shift_particles(
     velocity,
     pressure,
 ):
-    """Xu et al. (2009) shifting of the fluid particles at x^{n+1/2}, after the corrector, with
-    the Taylor transfer of u^{n+1} and p^{n+1} to the shifted positions; no shift carries a
-    particle across a solid's surface (``shifting.stop_at_surfaces``). The step's pairs,
-    volumes and correction matrices are those of x^{n+1/2}, so the shift needs no pair
-    geometry of its own. Returns (shifted positions, velocity, pressure, (fraction of fluid
-    particles whose shift was capped, rms shift / dx)).
+    """Xu et al. (2009) or Fickian shifting (``Config.shifting_model``) of the fluid particles
+    at x^{n+1/2}, after the corrector, with the Taylor transfer of u^{n+1} and p^{n+1} to the
+    shifted positions; no shift carries a particle across a solid's surface
+    (``shifting.stop_at_surfaces``). The step's pairs, volumes and correction matrices are
+    those of x^{n+1/2}, so the shift needs no pair geometry of its own. Returns (shifted
+    positions, velocity, pressure, (fraction of fluid particles whose shift was capped, rms
+    shift / dx)).
 
     The second-order transfer takes its Hessian from the predictor's Laplacian pair terms of
     u^n (one step old: an O(dt) change of an O(|dr|^2) term)."""
@@ -190,15 +191,20 @@ def shift_particles(
     speed2 = jnp.max(jnp.where(fluid, jnp.sum(velocity**2, -1), 0.0))
     # double where: d sqrt(x)/dx is infinite at x = 0 (a fluid at rest, e.g. the cylinder's start)
     speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
-    shift, capped = shifting.shifting_displacement(
-        pairs,
-        fluid,
-        speed,
-        params.dt,
-        params.shift_coefficient,
-        config.dx,
-        taper_radius=config.cutoff if config.shifting_taper else None,
-    )
+    if config.shifting_model == "fickian":
+        shift, capped = shifting.fickian_displacement(
+            pairs, fluid, speed, params.dt, params.shift_coefficient, config.h, config.dx
+        )
+    else:
+        shift, capped = shifting.shifting_displacement(
+            pairs,
+            fluid,
+            speed,
+            params.dt,
+            params.shift_coefficient,
+            config.dx,
+            taper_radius=config.cutoff if config.shifting_taper else None,
+        )
     for sdf, sdf_gradient in zip(solids.sdf, solids.sdf_gradient, strict=True):
         shift = shifting.stop_at_surfaces(shift, -sdf, -sdf_gradient)
     shifted_u, shifted_p = shifting.taylor_correct(

@@ -13,10 +13,12 @@ Implemented discretisations (2D):
 * divergence ``<div u>_i = sum_j V_j (u_j - u_i) . G_ij`` with G = grad W or L_i grad W;
 * Morris et al. (1997) Laplacian ``<lap f>_i = sum_j V_j F_ij (f_i - f_j)`` with
   ``F_ij = 2 r_ij . grad W_ij / (r^2 + eta^2)``, optionally renormalised per pair by
-  ``(kappa_i + kappa_j) / 2``, ``kappa_i = -2 / sum_j V_j r_ij . grad W_ij`` (the trace of
-  the second moment exact on the current arrangement), or by ``e_ij . (K_i + K_j) / 2 .
+  ``(kappa_i + kappa_j) / 2``, ``kappa_i = -4 / sum_j V_j F_ij r^2`` (the trace of the
+  second moment exact on the current arrangement), or by ``e_ij . (K_i + K_j) / 2 .
   e_ij`` with the tensor K_i that makes the whole second moment exact; both symmetric, so
-  the PPE stays SPD.
+  the PPE stays SPD;
+* the Laplacian's leading smoothing error ``beta_i lap^2 f`` and the fourth-order Laplacian
+  that subtracts it (``fourth_order_laplacian``).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""Particle shifting (Xu, Stansby & Laurence 2009) with a Taylor correction of the fields.
+"""Particle shifting (Xu, Stansby & Laurence 2009; or Fickian, ``fickian_displacement``) with
+a Taylor correction of the fields.
 
 Fluid particles are displaced away from close neighbours,
 
@@ -38,6 +39,8 @@ from jaxtyping import Array, Bool, Float
 from jaxsph.operators import Pairs, difference_gradient
 
 MAX_SHIFT_OVER_DX = 0.2
+# A of the Fickian law per unit shift coefficient: the default C 0.2 is Skillen et al.'s A = 2
+FICKIAN_A_PER_C = 10.0
 # a run whose shifts hit the cap more often than this (fraction of fluid particle-steps) is
 # warned: the explicit shift then over-shoots, held by the cap, and the results depend on its
 # step size (the default cylinder, cfl 0.25, sits at 0.20: docs/validation/cylinder.md)
@@ -73,7 +76,39 @@ def shifting_displacement(
     safe_dist = jnp.where(pairs.mask, pairs.dist, 1.0)
     weight = taper * rbar[:, None] ** 2 / safe_dist**3  # t (rbar/r)^2 / r
     direction_sum = jnp.sum(weight[..., None] * pairs.r_ij, axis=1)
-    shift = coefficient * speed_scale * dt * direction_sum
+    return capped_shift(coefficient * speed_scale * dt * direction_sum, fluid, dx)
+
+
+def fickian_displacement(
+    pairs: Pairs,
+    fluid: Bool[Array, " n"],
+    speed_scale: Float[Array, ""],
+    dt: Float[Array, ""],
+    coefficient: Float[Array, ""],
+    h: float,
+    dx: float,
+) -> tuple[Float[Array, "n 2"], Bool[Array, " n"]]:
+    """Fickian shifting (Lind et al. 2012) with the diffusion coefficient of Skillen et al.
+    (2013), D = A h U_max dt:
+
+        dr_i = -A h U_max dt grad C_i,    grad C_i = dx^2 sum_j grad W_ij,    A = FICKIAN_A_PER_C C,
+
+    for fluid particles, capped as Xu's (returns the shift and which fluid shifts were cut).
+    The displacement is as smooth as grad W (C1 for Wendland C2 at the support's edge), so a
+    run is differentiable in its parameters where no shift is capped; grad W vanishes as
+    r -> 0, so unlike Xu's (rbar/r)^2 it does not push hardest on the closest pairs
+    (docs/validation/cylinder.md, "A shift that does not over-shoot").
+    """
+    grad_c = dx * dx * jnp.sum(pairs.dw_over_r[..., None] * pairs.r_ij, axis=1)
+    shift = -FICKIAN_A_PER_C * coefficient * h * speed_scale * dt * grad_c
+    return capped_shift(shift, fluid, dx)
+
+
+def capped_shift(
+    shift: Float[Array, "n 2"], fluid: Bool[Array, " n"], dx: float
+) -> tuple[Float[Array, "n 2"], Bool[Array, " n"]]:
+    """``shift`` cut to ``MAX_SHIFT_OVER_DX * dx`` in length and zero outside the fluid, with
+    which fluid particles' shifts were cut."""
     cap = MAX_SHIFT_OVER_DX * dx
     norm2 = jnp.sum(shift**2, axis=-1)
     big = norm2 > cap**2

@@ -81,6 +81,7 @@ def describe_status(status: int) -> list[str]:
 
 GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
 LAPLACIAN_MOMENTS = ("trace", "tensor")
+SHIFTING_MODELS = ("xu", "fickian")
 WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
 PRECISIONS = ("float32", "float64")
 PRECONDITIONERS = ("jacobi", "multigrid")
@@ -116,6 +117,9 @@ class Config:
         wall_velocity_model: "proper" (zero velocity on the wall surface, Morris et al. 1997
             extrapolation), "pseudo" (wall particles' velocity = wall velocity) or "free_slip".
         shifting: apply Xu et al. (2009) particle shifting with a Taylor correction.
+        shifting_model: "xu" (Xu et al. 2009, ``shifting.shifting_displacement``) or
+            "fickian" (Lind et al. 2012 with Skillen et al.'s 2013 coefficient,
+            ``shifting.fickian_displacement``).
         shifting_taper: taper the shifting pair weights smoothly to zero at the support, so
             the shift is continuous in the positions (for gradients over long horizons).
         shifting_order: order of the Taylor transfer of the velocity to the shifted
@@ -158,6 +162,7 @@ class Config:
     solids: tuple[AbstractSolid, ...] = ()
     wall_velocity_model: str = "proper"
     shifting: bool = False
+    shifting_model: str = "xu"
     shifting_taper: bool = False
     shifting_order: int = 1
     viscous_order: int = 1
@@ -225,11 +230,21 @@ class Config:
                 "> 0",
                 self.rotation_pulse.duration,
             )
+        _check(
+            self.shifting_model in SHIFTING_MODELS,
+            "shifting_model",
+            f"one of {SHIFTING_MODELS}",
+            self.shifting_model,
+        )
+        _check(
+            not (self.shifting_taper and self.shifting_model == "fickian"),
+            "shifting_taper",
+            "false with shifting_model=fickian (the Fickian shift is smooth already)",
+            self.shifting_taper,
+        )
         _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
         _check(self.viscous_order in (1, 2), "viscous_order", "1 or 2", self.viscous_order)
-        _check(
-            self.laplacian_order in (2, 4), "laplacian_order", "2 or 4", self.laplacian_order
-        )
+        _check(self.laplacian_order in (2, 4), "laplacian_order", "2 or 4", self.laplacian_order)
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)
         _check(

@@ -325,3 +325,51 @@ def test_fourth_order_laplacian_keeps_the_plain_one_outside_the_interior(jittere
     fourth = operators.fourth_order_laplacian(pairs, coeff, plain, interior)
     np.testing.assert_array_equal(fourth[~interior], plain[~interior])
     assert float(jnp.min(jnp.abs(fourth[interior] - plain[interior]))) > 0
+
+
+def test_fickian_shift_is_continuous_where_a_neighbour_crosses_the_support(jittered):
+    """A neighbour moved from just inside the support of particle 0 to just outside (1e-7 dx
+    apart): Xu's unweighted shift of particle 0 jumps (rbar and the sum lose a term), the
+    Fickian shift, built on grad W (zero with its derivative at the support's edge), moves by
+    a round-off amount."""
+    config, x, pairs, mass, rho, volume = jittered
+    x = np.asarray(x)
+    d = x - x[0]
+    d -= np.round(d)  # minimum image on the unit box
+    r = np.linalg.norm(d, axis=1)
+    k = int(np.argmin(np.abs(r - config.cutoff) + (r == 0)))
+    fluid = jnp.ones(len(x), bool)
+    args = (jnp.asarray(1.0), jnp.asarray(0.25 * config.h), jnp.asarray(0.2))
+    shifts = {"xu": [], "fickian": []}
+    for side in (-1.0, 1.0):
+        moved = x.copy()
+        moved[k] = x[0] + d[k] / r[k] * (config.cutoff + side * 1e-7 * config.dx)
+        _, pairs_k, _ = geometry(config, jnp.asarray(np.mod(moved, 1.0)), mass)
+        shifts["xu"].append(shifting.shifting_displacement(pairs_k, fluid, *args, config.dx)[0][0])
+        shifts["fickian"].append(
+            shifting.fickian_displacement(pairs_k, fluid, *args, config.h, config.dx)[0][0]
+        )
+    jump = {m: float(jnp.linalg.norm(a - b) / jnp.linalg.norm(a)) for m, (a, b) in shifts.items()}
+    print("relative change of particle 0's shift across the support:", jump)
+    assert jump["xu"] > 1e-2
+    assert jump["fickian"] < 1e-6
+
+
+def test_fickian_shift_pushes_a_displaced_particle_back():
+    """On a lattice with one particle moved 0.2 dx towards a neighbour, its Fickian shift
+    points back (against the displacement) and its neighbours' shifts are much smaller."""
+    dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    x = lattice(NX, NX, dx)
+    i = NX * NX // 2 + NX // 2
+    x[i, 0] += 0.2 * dx
+    _, pairs, _ = geometry(config, jnp.asarray(x), jnp.ones(NX * NX))
+    args = (jnp.asarray(1.0), jnp.asarray(0.25 * config.h), jnp.asarray(0.2))
+    shift, capped = shifting.fickian_displacement(
+        pairs, jnp.ones(NX * NX, bool), *args, config.h, dx
+    )
+    norms = np.linalg.norm(np.asarray(shift), axis=1)
+    assert float(shift[i, 0]) < 0 and abs(float(shift[i, 1])) < 1e-12 * dx
+    assert norms[i] == norms.max() and not bool(jnp.any(capped))

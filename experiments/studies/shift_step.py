@@ -10,7 +10,9 @@ shifting per unit time, set in this script:
 - ``every-other``: the shift of 2 dt applied on every other step only (the step size of
   cfl 2c at cfl c);
 - ``substeps-2``: each step's shift taken as two shifts of dt/2, the second from the pair
-  geometry after the first (the step size of cfl c/2 at cfl c).
+  geometry after the first (the step size of cfl c/2 at cfl c);
+
+and the Fickian shift (``shifting_model=fickian``, A = 10 C) at the same C and cfl.
 
 Each row records St, Cd, L/D, the fraction of fluid particle-steps whose shift hit the cap
 and the rms shift per step over dx, both over the averaging window (``shift_capped``,
@@ -70,6 +72,12 @@ ROWS = (
     (60, 0.05, 0.25, None),
     (150, 0.2, 0.25, None),
     (150, 0.05, 0.25, None),
+    (100, 0.2, 0.25, "fickian"),
+    (100, 0.2, 0.125, "fickian"),
+    (40, 0.2, 0.25, "fickian"),
+    (40, 0.2, 0.125, "fickian"),
+    (60, 0.2, 0.25, "fickian"),
+    (150, 0.2, 0.25, "fickian"),
 )
 PERTURBATION, SEED = 1e-3, 1  # the Re 100 member: fluid displaced by 1e-3 dx
 
@@ -124,19 +132,21 @@ def two_substeps(config, state, pairs, solids, params, volume, correction, lap_t
 
 def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dict:
     values = {**CASES[re], "shift_coefficient": coefficient, "cfl": cfl, "snapshots": 0}
+    if variant == "fickian":  # a scene parameter, not a swapped function
+        values["shifting_model"] = "fickian"
     scene = scenes.build("cylinder", values)
     if "kick" in CASES[re]:
         scene = scenes.perturbed(scene, PERTURBATION, SEED)
     original = integrate.shift_particles
     # the driver keeps one compiled program per configuration, traced with the shift of the
     # first row that built it: a variant needs its own trace, and the next row the original's
-    if variant is not None:
+    swapped = variant in ("every-other", "substeps-2")
+    if swapped:
         driver._COMPILED.clear()
     integrate.shift_particles = {
-        None: original,
         "every-other": every_other(original),
         "substeps-2": two_substeps,
-    }[variant]
+    }.get(variant, original)
     start = time.perf_counter()
     try:
         with warnings.catch_warnings():
@@ -144,7 +154,7 @@ def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dic
             result = driver.simulate(scene, throw=False)
     finally:
         integrate.shift_particles = original
-        if variant is not None:
+        if swapped:
             driver._COMPILED.clear()
     history, metrics = result.history, result.summary["metrics"]
     late = np.asarray(history["time"]) > values["t_end"] - values["average_window"]
