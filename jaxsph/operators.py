@@ -248,8 +248,7 @@ def smoothing_error_factor(pairs: Pairs, coefficient: Float[Array, "n k"]) -> Fl
     (-1/2 sum_j c_ij r_ij (x) r_ij = I) the next even term is -1/24 sum_j c_ij (r_ij . grad)^4 f,
     whose isotropic part is the fourth moment / 64 times the biharmonic. Positive (c_ij <= 0).
     """
-    r2 = jnp.where(pairs.mask, pairs.dist**2, 0.0)
-    return -jnp.sum(coefficient * r2**2, axis=1) / 64.0
+    return -jnp.sum(coefficient * pairs.dist**4, axis=1) / 64.0
 
 
 def fourth_order_laplacian(
