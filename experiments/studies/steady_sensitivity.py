@@ -1,0 +1,142 @@
+"""Derivatives of the steady Re 40 wake (L/D, mean Cd) with respect to Re, the density
+relaxation alpha and the shifting coefficient: the ensemble estimator against a denser sweep.
+
+A single trajectory's tangent grows even in the steady wake (docs/validation/gradients.md,
+"Lyapunov exponents"), so the derivative of a window statistic is a slope over members.
+For each parameter the estimator is ``ensemble.ensemble_gradient`` (3 values, ``--repeats``
+members each, perturbed initial states); the check is an independent sweep over the same range
+at 5 values with other seeds, fitted by ``ensemble.slope_fit``. The channel is the
+temporal-order study's: D/dx 8, the default 4 D + 8 D x 10 D channel, Re 40 averaged over the
+settled wake t = 30-40. Writes docs/figures/steady_sensitivity.json; ``--table`` prints the
+docs table from it.
+
+    python experiments/studies/steady_sensitivity.py                  # about 1 h on 2 cores
+    python experiments/studies/steady_sensitivity.py --wrt re --repeats 2 --quick
+    python experiments/studies/steady_sensitivity.py --table
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import subprocess
+import time
+import warnings
+
+import jax
+
+from jaxsph import ensemble, sweep
+from jaxsph.diagnostics import MeasurementWarning
+
+jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
+
+RECORD = pathlib.Path(__file__).parents[2] / "docs" / "figures" / "steady_sensitivity.json"
+OUTPUTS = ("wake_length_over_d", "cd_mean")
+# p0 and the relative step of the ensemble; the sweep spans p0 +- 2 steps at 5 values. alpha's
+# default is 0, the edge of its range, so it is taken about 0.05 with a wide step: its effect
+# over a 10 % step is under one run's scatter
+PARAMETERS = {"re": (40.0, 0.1), "shift_coefficient": (0.2, 0.1), "alpha": (0.05, 0.5)}
+CHANNEL = {"re": 40.0, "resolution": 8, "t_end": 40.0, "average_window": 10.0, "snapshots": 0}
+# a steady wake hardly decorrelates under 1e-3 dx displacements; 0.1 dx samples the scatter
+PERTURBATION = 0.1
+
+
+def commit() -> str:
+    here = pathlib.Path(__file__).parent
+    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True)
+    dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, capture_output=True)
+    return sha.stdout.strip()[:7] + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def study(name: str, repeats: int, channel: dict) -> dict:
+    p0, step = PARAMETERS[name]
+    base = {**channel, name: p0}
+    start = time.perf_counter()
+    estimate = ensemble.ensemble_gradient(
+        "cylinder",
+        OUTPUTS,
+        [name],
+        params=base,
+        relative_step=step,
+        points=3,
+        repeats=repeats,
+        perturbation=PERTURBATION,
+    )
+    ensemble_s = time.perf_counter() - start
+    delta = step * abs(p0)
+    values = [p0 + k * delta for k in (-2, -1, 0, 1, 2)]
+    fixed = {**channel, "perturbation": PERTURBATION}
+    fixed.pop(name, None)
+    start = time.perf_counter()
+    seeds = list(range(repeats, repeats + 2))  # not the ensemble's seeds: independent members
+    runs = sweep.sweep("cylinder", {name: values, "seed": seeds}, fixed)
+    sweep_s = time.perf_counter() - start
+    rows = [{k: r.get(k) for k in (name, "seed", "status", *OUTPUTS)} for r in runs.rows]
+    out = {"p0": p0, "delta": delta, "ensemble_s": round(ensemble_s), "sweep_s": round(sweep_s)}
+    for of in OUTPUTS:
+        good = [r for r in rows if r["status"] == "ok" and r[of] is not None]
+        fit = ensemble.slope_fit([r[name] for r in good], [r[of] for r in good])
+        est = estimate["outputs"][of]
+        out[of] = {"ensemble": est["wrt"][name], "value": est.get("value"), "sweep": fit}
+    out["sweep_rows"] = rows
+    out["ensemble_failed"] = estimate["failed"]
+    return out
+
+
+def table(record: dict) -> str:
+    lines = [
+        "| parameter | p0 | output | ensemble (3 x R members) | sweep (5 x 2 members) | "
+        "ensemble / sweep | one run's scatter | ensemble, sweep wall time |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, entry in record["parameters"].items():
+        for of in OUTPUTS:
+            e, s = entry[of]["ensemble"], entry[of]["sweep"]
+            ratio = e["derivative"] / s["derivative"]
+            lines.append(
+                f"| `{name}` | {entry['p0']:g} | {of} | {e['derivative']:.4g} +- "
+                f"{e['stderr']:.2g} ({e['members']}) | {s['derivative']:.4g} +- "
+                f"{s['stderr']:.2g} ({s['members']}) | {ratio:.3f} | {e['scatter']:.2g} | "
+                f"{entry['ensemble_s']} s, {entry['sweep_s']} s |"
+            )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--wrt", nargs="+", choices=list(PARAMETERS), default=list(PARAMETERS))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--quick", action="store_true", help="D/dx 5 to t = 20 (a smoke test)")
+    parser.add_argument("--out", type=pathlib.Path, default=RECORD)
+    parser.add_argument("--table", action="store_true", help="print the table of --out")
+    args = parser.parse_args()
+    if args.table:
+        print(table(json.loads(args.out.read_text())))
+        return
+    channel = dict(CHANNEL)
+    if args.quick:
+        channel.update(resolution=5, t_end=20.0, average_window=5.0)
+    record = {
+        "command": "python experiments/studies/steady_sensitivity.py "
+        + f"--wrt {' '.join(args.wrt)} --repeats {args.repeats}"
+        + (" --quick" if args.quick else ""),
+        "commit": commit(),
+        "channel": channel,
+        "perturbation_dx": PERTURBATION,
+        "machine": f"{jax.devices()[0].platform}, {jax.local_device_count()} device(s)",
+        "parameters": {},
+    }
+    if args.out.exists():  # keep the other parameters' entries
+        record["parameters"] = json.loads(args.out.read_text()).get("parameters", {})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeasurementWarning)
+        for name in args.wrt:
+            record["parameters"][name] = study(name, args.repeats, channel)
+            record["parameters"][name]["commit"] = record["commit"]
+            args.out.write_text(json.dumps(record, indent=1) + "\n")
+            print(table(record), flush=True)
+
+
+if __name__ == "__main__":
+    main()
