@@ -351,6 +351,8 @@ def cmd_grad(args) -> int:
     sensitivity.check_names(wrt)
     if not 0 < args.fd_step < 1:
         raise ParameterError(f"--fd-step must be in (0, 1); got {args.fd_step}")
+    if args.fd_points < 2:
+        raise ParameterError(f"--fd-points must be an integer >= 2; got {args.fd_points}")
     out = pathlib.Path(check_out(args.out or f"runs/{args.scene}-grad"))
     scene = scenes.build(args.scene, overrides_of(args))
     for of in outputs:
@@ -366,6 +368,7 @@ def cmd_grad(args) -> int:
             wrt,
             fd_check=fd_check,
             fd_step=args.fd_step,
+            fd_points=args.fd_points,
             checkpoint=args.checkpoint,
         )
         status = result.pop("status")
@@ -412,8 +415,10 @@ def _grad_ensemble(args, outputs: list[str], wrt: list[str]) -> int:
 
     from jaxsph import ensemble, io
 
-    if args.fd_check:
-        raise ParameterError("--fd-check goes with --method autodiff (an ensemble has its error)")
+    if args.fd_check or args.fd_points != 2:
+        raise ParameterError(
+            "--fd-check and --fd-points go with --method autodiff (an ensemble has its error)"
+        )
     overrides = overrides_of(args)
     scenes.get(args.scene).resolve(overrides)  # bad --set values: refused before any run
     out = pathlib.Path(check_out(args.out or f"runs/{args.scene}-grad"))
@@ -848,6 +853,13 @@ def build_parser() -> argparse.ArgumentParser:
         "exploded, is refused (exit 3)",
     )
     grad.add_argument("--fd-step", type=float, default=1e-4, help="relative FD step")
+    grad.add_argument(
+        "--fd-points",
+        type=int,
+        default=2,
+        help="FD: the least-squares slope over this many values in x +- step x (2: the central "
+        "difference; more give the slope's standard error, for outputs with a scatter)",
+    )
     grad.add_argument(
         "--method",
         default="autodiff",

@@ -39,7 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxsph import scenes
+from jaxsph import ensemble, scenes
 from jaxsph.integrate import rollout, rollout_checkpointed
 from jaxsph.scenes import ParameterError, Scene
 from jaxsph.scenes.taylor_green import kinetic_energy
@@ -193,24 +193,31 @@ def gradient(
     *,
     fd_check: bool = False,
     fd_step: float = 1e-4,
+    fd_points: int = 2,
     checkpoint: str = "nested",
     max_rel_diff: float = MAX_REL_DIFF,
 ) -> dict:
     """Value of ``of`` and its gradient with respect to ``wrt``, optionally checked by FD.
 
-    The finite difference is central, ``(f(x + e) - f(x - e)) / 2e`` with ``e = fd_step |x|``
-    (``fd_step`` if x = 0), one parameter at a time. Each derivative gets a verdict,
+    The finite difference is the least-squares slope of f over ``fd_points`` equally spaced
+    values in [x - e, x + e], ``e = fd_step |x|`` (``fd_step`` if x = 0), one parameter at a
+    time (``ensemble.slope_fit``, its members vmapped). Two points give the central difference
+    ``(f(x + e) - f(x - e)) / 2e``; more give the slope's standard error ``fd_stderr``, for
+    outputs whose round-off-seeded scatter swamps a two-point difference at a small step
+    (docs/validation/gradients.md, "Gradient checks"). Each derivative gets a verdict,
     ``usable``: False where it is not finite, where its elasticity ``|x/J dJ/dx|`` exceeds
     ``MAX_ELASTICITY`` (an exploded tangent: the run is past the horizon of a plain derivative,
-    ``jaxsph.lyapunov``), or, with ``fd_check``, where ``rel_diff > max_rel_diff``; ``reason``
-    says which.
+    ``jaxsph.lyapunov``), or, with ``fd_check``, where ``|autodiff - fd|`` exceeds
+    ``max_rel_diff |fd| + 3 fd_stderr``; ``reason`` says which.
 
     Returns:
-        ``{"of", "value", "status", "wrt": {name: {"autodiff", "fd", "rel_diff", "usable",
-        "reason"}}}``, with ``rel_diff = |autodiff - fd| / max(|fd|, tiny)`` (None without
-        ``fd_check``).
+        ``{"of", "value", "status", "wrt": {name: {"autodiff", "fd", "fd_stderr", "rel_diff",
+        "usable", "reason"}}}``, with ``rel_diff = |autodiff - fd| / max(|fd|, tiny)`` (None
+        without ``fd_check``; ``fd_stderr`` None with two points).
     """
     wrt = list(wrt)
+    if not (isinstance(fd_points, int) and fd_points >= 2):
+        raise ParameterError(f"fd_points must be an integer >= 2; got {fd_points!r}")
     check_parameters(scene, wrt)
     check_output(scene, of)
     theta = base_values(scene, wrt)
@@ -222,18 +229,12 @@ def gradient(
 
     (value, status), grads = jax.jit(jax.value_and_grad(scalar, has_aux=True))(theta)
     result = {"of": of, "value": float(value), "status": int(status), "wrt": {}}
-    forward = jax.jit(scalar)
     for name in wrt:
-        entry = {"autodiff": float(grads[name]), "fd": None, "rel_diff": None}
+        entry = {"autodiff": float(grads[name]), "fd": None, "fd_stderr": None, "rel_diff": None}
         if fd_check:
-            x = float(theta[name])
-            e = fd_step * abs(x) if x != 0 else fd_step
-            plus = forward({**theta, name: jnp.asarray(x + e, theta[name].dtype)})[0]
-            minus = forward({**theta, name: jnp.asarray(x - e, theta[name].dtype)})[0]
-            fd = float(plus - minus) / (2 * e)
+            entry.update(finite_difference(scalar, theta, name, fd_step, fd_points))
             tiny = np.finfo(np.float64).tiny
-            entry["fd"] = fd
-            entry["rel_diff"] = abs(entry["autodiff"] - fd) / max(abs(fd), tiny)
+            entry["rel_diff"] = abs(entry["autodiff"] - entry["fd"]) / max(abs(entry["fd"]), tiny)
         entry.update(verdict(entry, float(theta[name]), result["value"], max_rel_diff))
         result["wrt"][name] = entry
     return result
@@ -248,13 +249,34 @@ def verdict(entry: dict, x: float, value: float, max_rel_diff: float = MAX_REL_D
     elasticity = abs(d * x / value) if x != 0 and value != 0 else 0.0
     if elasticity > MAX_ELASTICITY:
         return {"usable": False, "reason": f"exploded: elasticity |x/J dJ/dx| = {elasticity:.2g}"}
-    if entry.get("rel_diff") is not None and entry["rel_diff"] > max_rel_diff:
-        return {
-            "usable": False,
-            "reason": f"differs from the finite difference by {entry['rel_diff']:.2g} "
-            f"(relative; more than {max_rel_diff:g})",
-        }
+    if entry.get("rel_diff") is not None:
+        fd, stderr = entry["fd"], entry.get("fd_stderr") or 0.0
+        if abs(d - fd) > max_rel_diff * abs(fd) + 3.0 * stderr:
+            allowed = f"more than {max_rel_diff:g}" + (
+                f" plus 3 standard errors of the FD slope ({stderr:.2g})" if stderr else ""
+            )
+            return {
+                "usable": False,
+                "reason": f"differs from the finite difference by {entry['rel_diff']:.2g} "
+                f"(relative; {allowed})",
+            }
     return {"usable": True, "reason": None}
+
+
+def finite_difference(scalar, theta: dict, name: str, step: float, points: int) -> dict:
+    """``{"fd", "fd_stderr"}``: the least-squares slope of ``scalar(theta)[0]`` over ``points``
+    values of ``theta[name]`` spread evenly over x +- e, ``e = step |x|`` (``step`` at x = 0),
+    run as one vmapped program; two points: the central difference, no error."""
+    x = float(theta[name])
+    e = step * abs(x) if x != 0 else step
+    values = np.linspace(x - e, x + e, points)
+    batch = jnp.asarray(values, theta[name].dtype)
+    f = jax.jit(jax.vmap(lambda v: scalar({**theta, name: v})[0]))(batch)
+    f = np.asarray(f, dtype=np.float64)
+    if points == 2:
+        return {"fd": float(f[1] - f[0]) / (2 * e), "fd_stderr": None}
+    fit = ensemble.slope_fit(values, f)
+    return {"fd": fit["derivative"], "fd_stderr": fit["stderr"]}
 
 
 def calibrate(

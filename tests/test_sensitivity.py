@@ -59,6 +59,18 @@ def test_tgv_gradients_match_finite_differences(tgv):
     assert result["wrt"]["re"]["autodiff"] > 0
 
 
+def test_fit_finite_difference_agrees_and_carries_its_error(tgv):
+    """The 5-point least-squares FD equals the central one on a smooth run, with a standard
+    error far below the derivative; and 2 points reproduce the central difference."""
+    central = sensitivity.gradient(tgv, "kinetic_energy_decay", ["re"], fd_check=True)
+    fit = sensitivity.gradient(tgv, "kinetic_energy_decay", ["re"], fd_check=True, fd_points=5)
+    c, f = central["wrt"]["re"], fit["wrt"]["re"]
+    assert c["fd_stderr"] is None and f["fd_stderr"] is not None
+    assert f["rel_diff"] < FD_TOLERANCE and f["usable"]
+    assert f["fd_stderr"] < 1e-4 * abs(f["fd"])
+    assert abs(f["fd"] - c["fd"]) < 1e-6 * abs(c["fd"])
+
+
 def test_cylinder_gradients_match_finite_differences():
     scene = scenes.build("cylinder", CYLINDER)
     wrt = ["re", "inflow_speed", "alpha"]
@@ -296,8 +308,31 @@ def test_tapered_shifting_keeps_the_run_differentiable_where_xu_shifting_jumps()
         ({"autodiff": 0.3, "rel_diff": None}, 100.0, 0.19, True, None),
         ({"autodiff": float("nan"), "rel_diff": None}, 100.0, 0.19, False, "not finite"),
         ({"autodiff": 1.1e215, "rel_diff": None}, 100.0, 2.0, False, "exploded"),
-        ({"autodiff": 0.0031, "rel_diff": 5.6}, 100.0, 1.4, False, "finite difference"),
-        ({"autodiff": -0.0027, "rel_diff": 5e-7}, 100.0, 1.4, True, None),
+        ({"autodiff": 0.0031, "fd": -0.00067, "rel_diff": 5.6}, 100.0, 1.4, False, "finite"),
+        ({"autodiff": -0.0027, "fd": -0.0027, "rel_diff": 5e-7}, 100.0, 1.4, True, None),
+        # a fitted FD's own error widens the band: 0.0033 against 0.0030 +- 0.0002 passes,
+        # 0.0034 against 0.0030 +- 0 does not, and the reason names the error it allowed for
+        (
+            {"autodiff": 0.0033, "fd": 0.0030, "fd_stderr": 2e-4, "rel_diff": 0.1},
+            100.0,
+            0.2,
+            True,
+            None,
+        ),
+        (
+            {"autodiff": 0.0034, "fd": 0.0030, "fd_stderr": 0.0, "rel_diff": 0.13},
+            100.0,
+            0.2,
+            False,
+            "more than 0.1)",
+        ),
+        (
+            {"autodiff": 0.004, "fd": 0.0030, "fd_stderr": 1e-5, "rel_diff": 0.33},
+            100.0,
+            0.2,
+            False,
+            "3 standard",
+        ),
         ({"autodiff": 1e9, "rel_diff": None}, 0.0, 1.0, True, None),  # x = 0: no elasticity
     ],
 )

@@ -472,6 +472,11 @@ def test_cli_sweep_resume_of_a_folder_without_checkpoints_exits_2(tmp_path, caps
         (["--of", "kinetic_energy", "--wrt", "bogus"], "cannot differentiate"),
         (["--of", "cd_mean", "--wrt", "re"], "output 'cd_mean' is not available"),
         (["--of", "kinetic_energy", "--wrt", "re", "--fd-step", "2"], "--fd-step"),
+        (["--of", "kinetic_energy", "--wrt", "re", "--fd-points", "1"], "--fd-points"),
+        (
+            ["--of", "kinetic_energy", "--wrt", "re", "--method", "ensemble", "--fd-points", "5"],
+            "go with --method autodiff",
+        ),
     ],
 )
 def test_cli_grad_bad_input_exits_2(args, message, capsys):
