@@ -104,17 +104,17 @@ def test_cylinder_outputs_equal_the_summary_metrics():
 
 
 def test_tgv_outputs_equal_the_summary_metrics(tgv):
-    """``kinetic_energy_rel_error`` of the traced outputs is the summary's."""
-    f = jax.jit(sensitivity.outputs_fn(tgv, ("kinetic_energy_rel_error",), checkpoint="none"))
+    """Each traced output is the summary metric of the same name."""
+    names = ("kinetic_energy_rel_error", "kinetic_energy_decay")
+    f = jax.jit(sensitivity.outputs_fn(tgv, names, checkpoint="none"))
     values, status = f(sensitivity.base_values(tgv, ("re",)))
     final, diags, _ = jax.jit(lambda s, p: rollout(tgv.config, s, p, tgv.n_steps))(
         tgv.state, tgv.params
     )
     metrics = tgv.metrics(tgv.state, final, driver.history_dict(diags))
     assert int(status) == 0
-    assert float(values["kinetic_energy_rel_error"]) == pytest.approx(
-        float(metrics["kinetic_energy_rel_error"]), rel=1e-9
-    )
+    for name in names:
+        assert float(values[name]) == pytest.approx(metrics[name], rel=1e-9), name
 
 
 @pytest.mark.integration

@@ -113,7 +113,8 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
     that an exact solver would show too (docs/validation/core.md);
     ``kinetic_energy_rel_error`` (from ``outputs``) compares the kinetic energy with its
     initial value times e^{2bt}; ``velocity_l2_rel_error`` is |u - u_exact(x)|_2 /
-    |u_exact(x)|_2 at the particle positions.
+    |u_exact(x)|_2 at the particle positions; ``kinetic_energy_decay`` (from ``outputs``) is
+    KE(t) / KE(0), so that every differentiable output is a metric of a sweep's rows too.
 
     Where the exact value has decayed below ``speed_floor`` of its initial value (eps of it for
     the kinetic energy), an error is relative to that floor instead: |a - a_exact| /
@@ -137,9 +138,10 @@ def metrics(initial, final, history: dict, *, scene: Scene) -> dict:
         "u_max_at_particles_rel_error": abs(speed.max() - u_max_at_particles)
         / max(u_max_at_particles, floor * u_max_initial),
         "velocity_l2_rel_error": float(np.sqrt(np.sum((u - exact) ** 2) / l2_exact)),
-        "kinetic_energy_rel_error": outputs(scene, initial, final, history, scene.params)[
-            "kinetic_energy_rel_error"
-        ],
+        **{
+            name: float(value)
+            for name, value in outputs(scene, initial, final, history, scene.params).items()
+        },
     }
 
 
