@@ -15,26 +15,17 @@ and from two starts displaced by 1e-3 dx. Prints one JSON line per row with the 
 from __future__ import annotations
 
 import json
-import pathlib
-import subprocess
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from jaxsph import integrate, scenes, sensitivity
+from jaxsph import integrate, io, scenes, sensitivity
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
 
 VARIANT = {"shifting_model": "fickian", "cg_tol": 1e-12, "max_neighbors": 64}
 APART = 1e-9  # positions this far apart: the runs have parted
-
-
-def commit() -> str:
-    here = pathlib.Path(__file__).parent
-    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True)
-    dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, capture_output=True)
-    return sha.stdout.strip()[:7] + ("-dirty" if dirty.stdout.strip() else "")
 
 
 def parting_step(values: dict) -> dict:
@@ -54,10 +45,10 @@ def parting_step(values: dict) -> dict:
 
 
 def main() -> None:
-    sha = commit()
+    provenance = io.code_version()  # version, commit, commit_dirty
     base = {"re": 100.0, **VARIANT}
     for extra in ({"cfl": 0.25}, {"cfl": 0.125}, {"cfl": 0.0625}, {"shifting": False}):
-        row = {"variant": extra, **parting_step({**base, **extra}), "commit": sha}
+        row = {"variant": extra, **parting_step({**base, **extra}), **provenance}
         print(json.dumps(row), flush=True)
     for start in ({}, {"perturbation": 1e-3, "seed": 1}, {"perturbation": 1e-3, "seed": 2}):
         scene = scenes.build("taylor-green", {**base, **start})
@@ -66,7 +57,7 @@ def main() -> None:
             "start": start or "lattice",
             "value": result["value"],
             **{f"d/d{k}": v["autodiff"] for k, v in result["wrt"].items()},
-            "commit": sha,
+            **provenance,
         }
         print(json.dumps(row), flush=True)
 

@@ -20,13 +20,12 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
-import subprocess
 import time
 import warnings
 
 import jax
 
-from jaxsph import ensemble, sweep
+from jaxsph import ensemble, io, sweep
 from jaxsph.diagnostics import MeasurementWarning
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
@@ -40,13 +39,6 @@ PARAMETERS = {"re": (40.0, 0.1), "shift_coefficient": (0.2, 0.1), "alpha": (0.05
 CHANNEL = {"re": 40.0, "resolution": 8, "t_end": 40.0, "average_window": 10.0, "snapshots": 0}
 # a steady wake hardly decorrelates under 1e-3 dx displacements; 0.1 dx samples the scatter
 PERTURBATION = 0.1
-
-
-def commit() -> str:
-    here = pathlib.Path(__file__).parent
-    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True)
-    dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, capture_output=True)
-    return sha.stdout.strip()[:7] + ("-dirty" if dirty.stdout.strip() else "")
 
 
 def study(name: str, repeats: int, channel: dict) -> dict:
@@ -121,7 +113,7 @@ def main() -> None:
         "command": "python experiments/studies/steady_sensitivity.py "
         + f"--wrt {' '.join(args.wrt)} --repeats {args.repeats}"
         + (" --quick" if args.quick else ""),
-        "commit": commit(),
+        **io.code_version(),
         "channel": channel,
         "perturbation_dx": PERTURBATION,
         "machine": f"{jax.devices()[0].platform}, {jax.local_device_count()} device(s)",
