@@ -229,10 +229,12 @@ def gradient(
 
     (value, status), grads = jax.jit(jax.value_and_grad(scalar, has_aux=True))(theta)
     result = {"of": of, "value": float(value), "status": int(status), "wrt": {}}
+    # one program for every parameter's members: theta keeps its structure, one leaf varies
+    batched = jax.jit(jax.vmap(lambda th: scalar(th)[0]))
     for name in wrt:
         entry = {"autodiff": float(grads[name]), "fd": None, "fd_stderr": None, "rel_diff": None}
         if fd_check:
-            entry.update(finite_difference(scalar, theta, name, fd_step, fd_points))
+            entry.update(finite_difference(batched, theta, name, fd_step, fd_points))
             tiny = np.finfo(np.float64).tiny
             entry["rel_diff"] = abs(entry["autodiff"] - entry["fd"]) / max(abs(entry["fd"]), tiny)
         entry.update(verdict(entry, float(theta[name]), result["value"], max_rel_diff))
@@ -263,16 +265,17 @@ def verdict(entry: dict, x: float, value: float, max_rel_diff: float = MAX_REL_D
     return {"usable": True, "reason": None}
 
 
-def finite_difference(scalar, theta: dict, name: str, step: float, points: int) -> dict:
-    """``{"fd", "fd_stderr"}``: the least-squares slope of ``scalar(theta)[0]`` over ``points``
-    values of ``theta[name]`` spread evenly over x +- e, ``e = step |x|`` (``step`` at x = 0),
-    run as one vmapped program; two points: the central difference, no error."""
+def finite_difference(batched, theta: dict, name: str, step: float, points: int) -> dict:
+    """``{"fd", "fd_stderr"}``: the least-squares slope of the output over ``points`` values of
+    ``theta[name]`` spread evenly over x +- e, ``e = step |x|`` (``step`` at x = 0), the others
+    held; ``batched`` maps a batch of thetas to the outputs (one vmapped program). Two points:
+    the central difference, no error."""
     x = float(theta[name])
     e = step * abs(x) if x != 0 else step
     values = np.linspace(x - e, x + e, points)
-    batch = jnp.asarray(values, theta[name].dtype)
-    f = jax.jit(jax.vmap(lambda v: scalar({**theta, name: v})[0]))(batch)
-    f = np.asarray(f, dtype=np.float64)
+    batch = {k: jnp.broadcast_to(v, (points, *jnp.shape(v))) for k, v in theta.items()}
+    batch[name] = jnp.asarray(values, theta[name].dtype)
+    f = np.asarray(batched(batch), dtype=np.float64)
     if points == 2:
         return {"fd": float(f[1] - f[0]) / (2 * e), "fd_stderr": None}
     fit = ensemble.slope_fit(values, f)
