@@ -1,6 +1,7 @@
 """The cylinder headline table (experiments/validation/headline.py): the CSV's reference
 differences from stored records, and (slow) the D/dx 10 rows against the references."""
 
+import argparse
 import csv
 import importlib.util
 import json
@@ -21,7 +22,7 @@ ST_TOLERANCE = 0.03  # St at Re 100 against Williamson's fit, relative
 FLUID_TOLERANCE = 0.01  # the fluid count's lowest and highest, relative to the initial count
 
 
-def _record(re, resolution, *, wake=None, strouhal=None, t_end=40.0, window=10.0):
+def _record(re, resolution, *, wake=None, strouhal=None, t_end=40.0, window=10.0, no_slip="proper"):
     """A stored record with only what ``headline.py table`` reads."""
     metrics = {
         "wake_length_over_d": wake,
@@ -38,7 +39,7 @@ def _record(re, resolution, *, wake=None, strouhal=None, t_end=40.0, window=10.0
     params = {
         "re": re,
         "resolution": resolution,
-        "no_slip": "proper",
+        "no_slip": no_slip,
         "upstream": 10.0,
         "downstream": 12.0,
         "width": 20.0,
@@ -105,6 +106,41 @@ def test_table_compares_with_the_band_and_williamson_and_draws_the_figure(tmp_pa
     assert "(2.13-2.35: +10.0 %)" in printed
     assert "(0.1643: +5.0 %)" in printed
     assert "-1.00 / +0.40 %" in printed
+
+
+def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys):
+    store = tmp_path / "store"
+    store.mkdir()
+    for no_slip, wake in (("proper", 0.96), ("pseudo", 0.77)):
+        record = _record(20.0, 10, wake=wake, no_slip=no_slip)
+        name = headline.record_name(record["params"])
+        (store / f"{name}.json").write_text(json.dumps(record))
+    assert sorted(p.name for p in store.iterdir()) == ["dx10_re20.json", "dx10_re20_pseudo.json"]
+    out_csv = tmp_path / "table.csv"
+    headline.main(
+        ["table", "--store", str(store), "--csv", str(out_csv), "--figure", str(tmp_path / "f.png")]
+    )
+
+    with out_csv.open() as f:
+        rows = {r["no_slip"]: r for r in csv.DictReader(f)}
+    assert float(rows["proper"]["reference_difference_pct"]) == pytest.approx(2.13, abs=0.01)
+    assert float(rows["pseudo"]["reference_difference_pct"]) == pytest.approx(-15.38, abs=0.01)
+    printed = capsys.readouterr().out
+    proper, pseudo = (
+        printed.index("Results at D/dx 10:"),
+        printed.index("Results at D/dx 10, pseudo"),
+    )
+    assert proper < pseudo
+    assert "| 20 | L/D 0.77 (0.91-0.94: -15.4 %) |" in printed[pseudo:]
+
+
+def test_run_no_slip_pseudo_runs_the_proper_rows_with_pseudo_walls():
+    parser = argparse.ArgumentParser()
+    args = argparse.Namespace(resolution=10, re=[20.0, 100.0], no_slip="pseudo", quick=False)
+    rows = headline.selected(parser, args)
+    for row, re in zip(rows, (20.0, 100.0), strict=True):
+        assert row == {**headline.ROWS[10, re], "no_slip": "pseudo"}
+    assert [headline.record_name(r) for r in rows] == ["dx10_re20_pseudo", "dx10_re100_pseudo"]
 
 
 @pytest.mark.parametrize(

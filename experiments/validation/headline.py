@@ -5,11 +5,13 @@
 Each entry is the full parameter set that ``jaxsph run cylinder --set ...`` gets.
 
     python experiments/validation/headline.py run --resolution 10 [--re 20 40 ...] \
-        [--runs DIR] [--resume]
+        [--no-slip pseudo] [--runs DIR] [--resume]
         # runs the rows one after another (run folders under DIR, default
         # experiments/results/headline_runs/, with checkpoints: --resume continues a row);
         # after each row stores its summary.json, the command line and the machine as
-        # docs/figures/headline/dx{res}_re{re}.json and rewrites the CSV and the figure
+        # docs/figures/headline/dx{res}_re{re}.json (dx{res}_re{re}_pseudo.json with
+        # --no-slip pseudo: the same row with pseudo no-slip walls) and rewrites the CSV and
+        # the figure
     python experiments/validation/headline.py table
         # from docs/figures/headline/*.json only: docs/figures/cylinder_validation.csv,
         # docs/figures/cylinder_validation.png and the markdown tables of cylinder.md
@@ -99,6 +101,12 @@ QUICK = {
 }
 
 
+def record_name(params: dict) -> str:
+    """The stored record's (and the run folder's) name: ``dx10_re40``, ``dx10_re40_pseudo``."""
+    name = f"dx{params['resolution']}_re{params['re']:g}"
+    return name if params.get("no_slip", "proper") == "proper" else f"{name}_{params['no_slip']}"
+
+
 def command(params: dict, out_dir: pathlib.Path | str, checkpoint_every: int) -> str:
     """The ``jaxsph run cylinder`` command line that runs ``params`` into ``out_dir``."""
     sets = " ".join(
@@ -134,7 +142,7 @@ def run_row(
     ``resume``) and store its summary.json with the command line and the machine as
     ``store/dx{res}_re{re}.json`` (with ``resumed_from_step`` when it went on from a
     checkpoint). Returns that record."""
-    name = f"dx{params['resolution']}_re{params['re']:g}"
+    name = record_name(params)
     out = runs / name
     shown = os.path.relpath(out, ROOT) if out.resolve().is_relative_to(ROOT) else out
     result = jaxsph.run(
@@ -306,13 +314,18 @@ def _markdown_row(row: dict) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    """cylinder.md's tables, one per resolution (finest first), each with the commits and
-    machine its rows ran on."""
+    """cylinder.md's tables, one per resolution (finest first) and no-slip model (proper
+    first), each with the commits and machine its rows ran on."""
     out = []
-    for resolution in sorted({r["resolution"] for r in rows}, reverse=True):
-        sel = sorted((r for r in rows if r["resolution"] == resolution), key=lambda r: r["re"])
+    variants = sorted({(r["resolution"], r["no_slip"]) for r in rows}, key=lambda v: (-v[0], v[1]))
+    for resolution, no_slip in variants:
+        sel = sorted(
+            (r for r in rows if (r["resolution"], r["no_slip"]) == (resolution, no_slip)),
+            key=lambda r: r["re"],
+        )
+        title = f"D/dx {resolution}" + ("" if no_slip == "proper" else f", {no_slip} no-slip")
         out += [
-            f"Results at D/dx {resolution}:",
+            f"Results at {title}:",
             "",
             "| Re | L/D (band) or St (Williamson) | Cd (pressure + viscous) "
             "| Cd control volume / channel balance | Cl amplitude | fluid count | averaged over |",
@@ -337,7 +350,7 @@ def table(store: pathlib.Path, csv_path: pathlib.Path, figure: pathlib.Path) -> 
     if not files:
         raise SystemExit(f"{store}: no stored rows (*.json); run `headline.py run` first")
     rows = [headline_row(json.loads(path.read_text())) for path in files]
-    rows.sort(key=lambda r: (r["resolution"], r["re"]))
+    rows.sort(key=lambda r: (r["resolution"], r["no_slip"], r["re"]))
     csv_path.parent.mkdir(parents=True, exist_ok=True)
     cylinder_sweep.write_csv(rows, csv_path, COLUMNS)
     with csv_path.open() as f:
@@ -368,6 +381,8 @@ def selected(parser: argparse.ArgumentParser, args) -> list[dict]:
             f"--resolution {args.resolution}; got {', '.join(f'{re:g}' for re in unknown)}"
         )
     rows = [ROWS[args.resolution, re] for re in wanted]
+    if args.no_slip != "proper":
+        rows = [{**params, "no_slip": args.no_slip} for params in rows]
     return [{**params, **QUICK} for params in rows] if args.quick else rows
 
 
@@ -378,6 +393,12 @@ def main(argv: list[str] | None = None) -> None:
     run = commands.add_parser("run", help="run headline rows and store their summaries")
     run.add_argument("--resolution", type=int, default=10, help="D/dx (10 or 20)")
     run.add_argument("--re", type=float, nargs="+", help="the rows' Re (default: all)")
+    run.add_argument(
+        "--no-slip",
+        choices=("proper", "pseudo"),
+        default="proper",
+        help="the walls' no-slip model (pseudo: the seed's comparison rows)",
+    )
     run.add_argument("--runs", type=pathlib.Path, default=RUNS, help="run folders go here")
     run.add_argument("--resume", action="store_true", help="continue each row's checkpoint")
     run.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="STEPS")
@@ -409,7 +430,7 @@ def main(argv: list[str] | None = None) -> None:
             checkpoint_every=args.checkpoint_every,
         )
         print(
-            f"Re {params['re']:g}, D/dx {params['resolution']}: status {record['status']}, "
+            f"{record_name(params)}: status {record['status']}, "
             f"{record['steps']} steps in {record['wall_time_s']:.0f} s",
             flush=True,
         )
