@@ -132,6 +132,7 @@ def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys)
     )
     assert proper < pseudo
     assert "| 20 | L/D 0.77 (0.91-0.94: -15.4 %) |" in printed[pseudo:]
+    assert "| 20, 10 | L/D -19.8 % | +0.0 % | +0.0 % | +0.0 % |" in printed[pseudo:]
 
 
 def test_run_no_slip_pseudo_runs_the_proper_rows_with_pseudo_walls():

@@ -340,7 +340,42 @@ def markdown(rows: list[dict]) -> str:
         where = sorted({f"{r['machine']}, {r['precision']}" for r in sel})
         by_commit = ", ".join(f"{c} (Re {', '.join(res)})" for c, res in commits.items())
         out += [f"Measured on: {'; '.join(where)}; commits {by_commit}.", ""]
+    out += against_proper(rows)
     return "\n".join(out)
+
+
+def against_proper(rows: list[dict]) -> list[str]:
+    """cylinder.md's table of the pseudo no-slip rows against the proper rows of the same
+    resolution and Re: relative differences in % (empty without such pairs)."""
+    proper = {(r["resolution"], r["re"]): r for r in rows if r["no_slip"] == "proper"}
+    pairs = [
+        (r, proper[r["resolution"], r["re"]])
+        for r in sorted(rows, key=lambda r: (-r["resolution"], r["re"]))
+        if r["no_slip"] == "pseudo" and (r["resolution"], r["re"]) in proper
+    ]
+    if not pairs:
+        return []
+
+    def change(a, b, key):
+        return "-" if a[key] is None or not b[key] else f"{100.0 * (a[key] / b[key] - 1):+.1f} %"
+
+    out = [
+        "Pseudo no-slip against proper no-slip, relative differences:",
+        "",
+        "| Re, D/dx | L/D or St | Cd | pressure drag | viscous drag |",
+        "|---|---|---|---|---|",
+    ]
+    for pseudo, ref in pairs:
+        key = "strouhal" if pseudo["quantity"] == "St" else "wake_length_over_d"
+        cells = [
+            change(pseudo, ref, k) for k in (key, "cd_mean", "cd_pressure_mean", "cd_viscous_mean")
+        ]
+        out.append(
+            f"| {pseudo['re']:g}, {pseudo['resolution']} | {pseudo['quantity']} {cells[0]} | "
+            + " | ".join(cells[1:])
+            + " |"
+        )
+    return [*out, ""]
 
 
 def table(store: pathlib.Path, csv_path: pathlib.Path, figure: pathlib.Path) -> list[dict]:
