@@ -15,7 +15,7 @@ headline = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(headline)
 
 # L/D at Re 20 and 40 may lie this far (relative) outside the band of wake_length.csv: D/dx 10
-# reads the bubbles long, Re 20 2.8 % and Re 40 6.9 % past the band's upper edge
+# reads the bubbles long, Re 20 1.6 % and Re 40 6.2 % past the band's upper edge
 # (docs/validation/cylinder.md, "Results at D/dx 10"), and single runs scatter by 1-2 %
 LD_TOLERANCE = 0.10
 ST_TOLERANCE = 0.03  # St at Re 100 against Williamson's fit, relative
@@ -102,7 +102,7 @@ def test_table_compares_with_the_band_and_williamson_and_draws_the_figure(tmp_pa
 
     printed = capsys.readouterr().out
     assert printed.index("Results at D/dx 20") < printed.index("Results at D/dx 10")
-    assert "| 20 | L/D 0.93 (0.91-0.94: in) |" in printed
+    assert "| 20 | L/D 0.930 (0.91-0.94: in) |" in printed
     assert "(2.13-2.35: +10.0 %)" in printed
     assert "(0.1643: +5.0 %)" in printed
     assert "-1.00 / +0.40 %" in printed
@@ -131,7 +131,7 @@ def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys)
         printed.index("Results at D/dx 10, pseudo"),
     )
     assert proper < pseudo
-    assert "| 20 | L/D 0.77 (0.91-0.94: -15.4 %) |" in printed[pseudo:]
+    assert "| 20 | L/D 0.770 (0.91-0.94: -15.4 %) |" in printed[pseudo:]
     assert "| 20, 10 | L/D -19.8 % | +0.0 % | +0.0 % | +0.0 % |" in printed[pseudo:]
 
 

@@ -292,7 +292,7 @@ def _markdown_row(row: dict) -> str:
         shown = "-" if value is None else f"{value:.4f}"
         reference = f"{float(row['reference']):.4f}" if row["reference"] else "-"
     else:
-        shown = "-" if value is None else f"{value:.3g}"
+        shown = "-" if value is None else f"{value:.3f}"
         reference = row["reference"] or "-"
     if difference is not None:
         reference += ": in" if quantity == "L/D" and difference == 0.0 else f": {difference:+.1f} %"
