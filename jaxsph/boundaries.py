@@ -172,19 +172,24 @@ def extrapolate_wall_pressure(
     is_fluid,
     targets,
     body_force: Float[Array, " 2"] | None,
+    jumps: Float[Array, "n k"] | None = None,
 ) -> Float[Array, " n"]:
     """Pressure of the ``targets`` (walls, inflow buffer) extrapolated from the fluid around
     them (Adami et al. 2012, Eq. 27, walls at rest):
 
-    p_w = (sum_f p_f W_wf + f . sum_f rho_f r_wf W_wf) / sum_f W_wf,   r_wf = x_w - x_f.
+    p_w = (sum_f p_f W_wf + f . sum_f rho_f r_wf W_wf) / sum_f W_wf,   r_wf = x_w - x_f,
 
-    Other pressures are returned unchanged; targets without fluid neighbours get 0.
+    or, with ``jumps`` (pair pressure differences p_w - p_f, ``wall_normal_velocity``),
+    p_w = sum_f (p_f + jump_wf) W_wf / sum_f W_wf. Other pressures are returned unchanged;
+    targets without fluid neighbours get 0.
     """
     w = pairs.w * pairs.gather(is_fluid)
     total = jnp.sum(w * pairs.gather(pressure), axis=1)
     if body_force is not None:
         weighted_r = jnp.sum((w * pairs.gather(density))[..., None] * pairs.r_ij, axis=1)
         total = total + weighted_r @ body_force
+    if jumps is not None:
+        total = total + jnp.sum(w * jumps, axis=1)
     norm = jnp.sum(w, axis=1)
     safe = jnp.where(norm > 0, norm, 1.0)
     wall_p = jnp.where(norm > 0, total / safe, 0.0)
@@ -323,6 +328,37 @@ def wall_pairs(config: Config, state: State, pairs, geometry: SolidGeometry):
         b_k = no_slip_factor(model, -sdf, pairs.gather(sdf), config.dx)
         beta = jnp.where(owner == k, b_k, beta)
     return pairs.gather(state.is_wall), beta, owner
+
+
+def wall_normal_velocity(
+    pairs, predicted: Float[Array, "n 2"], geometry: SolidGeometry, is_fluid, is_wall
+) -> tuple[Float[Array, "n k"], Float[Array, "n k"], Float[Array, "n k 2"]]:
+    """(delta, gap, n) per fluid-wall pair, either way round (0 on other pairs): n is the
+    normal (into the solid) at the fluid particle of the solid the wall particle belongs to,
+    delta = (u_f - u_w) . n the fluid's velocity normal to that wall relative to the wall
+    particle's, and gap = n . (x_w - x_f).
+
+    The projection's Neumann condition at a wall, dp/dn = rho0 / dt (u* - u_w) . n, puts
+    p_w - p_f = rho0 / dt delta gap across each pair (Chorin 1968; Brown, Cortez & Minion
+    2001): with it the corrector u^{n+1} = u* - dt / rho0 grad p brings the normal velocity
+    to the wall's. The fluid particle's normal, not the wall particle's: on a curved wall
+    the latter turns with the pair, and would count tangential flow as normal.
+    """
+    fluid_row = pairs.mask & is_fluid[:, None] & pairs.gather(is_wall)
+    wall_row = pairs.mask & is_wall[:, None] & pairs.gather(is_fluid)
+    owner_j = pairs.gather(geometry.owner)
+    normal = jnp.zeros_like(pairs.r_ij)
+    for k, gradient in enumerate(geometry.sdf_gradient):
+        normal = jnp.where((fluid_row & (owner_j == k))[..., None], gradient[:, None], normal)
+        normal = jnp.where(
+            (wall_row & (geometry.owner == k)[:, None])[..., None], pairs.gather(gradient), normal
+        )
+    # r_ij = x_i - x_j: from a fluid row u_f - u_w = u_i - u_j and x_w - x_f = -r_ij; from a
+    # wall row both change sign
+    sign = jnp.where(fluid_row, 1.0, jnp.where(wall_row, -1.0, 0.0))
+    delta = sign * jnp.sum((predicted[:, None] - pairs.gather(predicted)) * normal, -1)
+    gap = -sign * jnp.sum(normal * pairs.r_ij, -1)
+    return delta, gap, normal
 
 
 @jax.named_scope("boundaries")

@@ -276,12 +276,19 @@ def make_step(config: Config):
         extrapolates = config.has_walls or buffers is not None
         force_vector = params.body_force if config.body_force else None
 
-        def pressure_field(p):
-            """p with the Neumann particles' pressure extrapolated from the fluid at x^{n+1/2}."""
+        def pressure_field(p, jumps=None):
+            """p with the Neumann particles' pressure extrapolated from the fluid at x^{n+1/2}
+            (with ``jumps``: across the walls by the projection's condition)."""
             if not extrapolates:
                 return p
             return boundaries.extrapolate_wall_pressure(
-                pairs, p, rho_model, fluid, neumann, force_vector
+                pairs,
+                p,
+                rho_model,
+                fluid,
+                neumann,
+                None if jumps is not None else force_vector,
+                jumps,
             )
 
         def pressure_accel(p):
@@ -331,6 +338,21 @@ def make_step(config: Config):
         )
         if buffers is not None and buffers.budget_relaxation > 0:
             source = source + boundaries.budget_source(buffers, state, params, config.dx)
+        jumps = None
+        if config.wall_pressure == "projection" and config.has_walls:
+            delta, gap, normal = boundaries.wall_normal_velocity(
+                pairs, u_star, solids, fluid, state.is_wall
+            )
+            jumps = params.density / dt * delta * gap
+            # the wall pairs' normal flux enters as the Neumann data (sum_j c_ij (p_i - p_j)
+            # over them is -sum_j c_ij jump_ij), so the divergence keeps only their
+            # tangential part: u_w - u*_f less its normal part -delta n
+            # (docs/validation/cylinder.md, "Order in time")
+            delta_f = jnp.where(fluid[:, None], delta, 0.0)
+            normal_div = operators.pair_divergence(
+                pairs, -delta_f * normal[..., 0], -delta_f * normal[..., 1], volume, correction
+            )
+            source = source + jnp.sum(lap_coeff * jumps, axis=1) - params.density / dt * normal_div
         # the increment's Dirichlet values are 0 (the outflow's reference pressure is fixed);
         # its warm start is 0, the old pressure being in the predictor already
         p, residual = pressure.solve_pressure(
@@ -346,7 +368,7 @@ def make_step(config: Config):
         )
         if incremental:
             p = jnp.where(fluid, p_old + p, state.pressure)
-        p = pressure_field(p)
+        p = pressure_field(p, jumps)
 
         # 3. corrector (incremental: the increment's acceleration, a_p(p^{n+1}) - a_p(S p^n),
         # a_p being linear in p); 4. drift x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}

@@ -223,11 +223,23 @@ def divergence(
     """<div u>_i = sum_j V_j (u_j - u_i) . G_ij, the trace of ``difference_gradient``, as one
     sum over the pairs (G_ij = L_i grad W_ij formed per pair from the row's L_i) instead of
     the four sums of the Jacobian."""
+    du = [pairs.gather(velocity[:, c]) - velocity[:, c, None] for c in range(2)]
+    return pair_divergence(pairs, du[0], du[1], volume, correction)
+
+
+def pair_divergence(
+    pairs: Pairs,
+    du_x: Float[Array, "n k"],
+    du_y: Float[Array, "n k"],
+    volume: Float[Array, " n"],
+    correction: Float[Array, "n 2 2"] | None = None,
+) -> Float[Array, " n"]:
+    """sum_j V_j du_ij . G_ij for per-pair velocity differences du_ij (``divergence`` with
+    du_ij = u_j - u_i)."""
     wx, wy = gradient_weights(pairs, volume)
     if correction is not None:
         wx, wy = corrected_components(correction[:, None], wx, wy)
-    du = [pairs.gather(velocity[:, c]) - velocity[:, c, None] for c in range(2)]
-    return jnp.sum(du[0] * wx + du[1] * wy, axis=1)
+    return jnp.sum(du_x * wx + du_y * wy, axis=1)
 
 
 def laplacian_coefficients(

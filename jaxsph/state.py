@@ -83,6 +83,7 @@ GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
 LAPLACIAN_MOMENTS = ("trace", "tensor")
 SHIFTING_MODELS = ("xu", "fickian")
 PROJECTIONS = ("non_incremental", "incremental")
+WALL_PRESSURES = ("adami", "projection")
 WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
 PRECISIONS = ("float32", "float64")
 PRECONDITIONERS = ("jacobi", "multigrid")
@@ -135,6 +136,11 @@ class Config:
             drop its particle-scale modes, and the PPE solves for the increment
             p^{n+1} - S p^n, so the approximate projection's error acts on an O(dt) increment,
             not on the whole pressure).
+        wall_pressure: the Neumann condition that the wall particles' pressure and the
+            PPE's wall rows carry: "adami" (Adami et al. 2012: dp/dn = rho f . n, f the body
+            force; the PPE's wall rows pass no flux) or "projection" (the projection's own
+            condition dp/dn = rho0 / dt (u* - u_w) . n, ``boundaries.projection_jumps``,
+            which also cancels the predicted velocity's normal component at the wall).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
@@ -174,6 +180,7 @@ class Config:
     shifting_order: int = 1
     viscous_order: int = 1
     projection: str = "non_incremental"
+    wall_pressure: str = "adami"
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
@@ -255,6 +262,12 @@ class Config:
         _check(self.laplacian_order in (2, 4), "laplacian_order", "2 or 4", self.laplacian_order)
         _check(
             self.projection in PROJECTIONS, "projection", f"one of {PROJECTIONS}", self.projection
+        )
+        _check(
+            self.wall_pressure in WALL_PRESSURES,
+            "wall_pressure",
+            f"one of {WALL_PRESSURES}",
+            self.wall_pressure,
         )
         _check(0 < self.cg_tol < 1, "cg_tol", "(0, 1)", self.cg_tol)
         _check(1 <= self.cg_maxiter <= 100_000, "cg_maxiter", "[1, 100000]", self.cg_maxiter)

@@ -349,3 +349,36 @@ def test_incremental_projection_holds_the_lid_driven_cavity():
         errors[projection] = result.summary["metrics"]["ghia_u_rms"]
     print("Ghia u rms by projection", errors)
     assert abs(errors["incremental"] / errors["non_incremental"] - 1) < 0.3
+
+
+def test_projection_wall_pressure_projects_a_uniform_velocity_out_of_a_closed_box():
+    """A uniform velocity in a closed box is a pure gradient: the projection onto
+    divergence-free fields with u . n = 0 at the walls takes it to zero. The projection's
+    Neumann condition at the walls (``wall_pressure="projection"``) makes the pressure the
+    linear one that does (measured at nx 12: an rms 12 % of the initial speed left, most of
+    it in the corners, where the nearest wall's normal is the only one a fluid particle
+    sees); with Adami's condition (dp/dn = 0 without a body force) the PPE's wall rows
+    carry about half of that pressure's flux and half of the velocity stays (55 %)."""
+    left = {}
+    for wall_pressure in ("adami", "projection"):
+        scene = scenes.build(
+            "lid-driven-cavity",
+            {
+                "nx": 12,
+                "re": 1e4,
+                "shifting": False,
+                "cg_tol": 1e-10,
+                "preconditioner": "jacobi",
+                "wall_pressure": wall_pressure,
+            },
+        )
+        state = scene.state
+        fluid = state.is_fluid
+        uniform = jnp.where(fluid[:, None], jnp.array([0.3, -0.5]), state.velocity)
+        state = eqx.tree_at(lambda s: s.velocity, state, uniform)
+        new, _ = jax.jit(make_step(scene.config))(state, scene.params)
+        speed2 = np.sum(np.asarray(new.velocity)[np.asarray(fluid)] ** 2, axis=1)
+        left[wall_pressure] = float(np.sqrt(np.mean(speed2) / 0.34))
+    print("rms speed left / initial", left)
+    assert left["projection"] < 0.15
+    assert left["adami"] > 0.4

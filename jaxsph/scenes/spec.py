@@ -24,6 +24,7 @@ from jaxsph.state import (
     PRECONDITIONERS,
     PROJECTIONS,
     SHIFTING_MODELS,
+    WALL_PRESSURES,
     WALL_VELOCITY_MODELS,
     Config,
     Params,
@@ -223,6 +224,14 @@ def numerics_parameters(
             "for the pressure's increment)",
             str,
             choices=PROJECTIONS,
+        ),
+        Parameter(
+            "wall_pressure",
+            "adami",
+            "Neumann condition of the wall pressure: adami (dp/dn = rho f . n) or projection "
+            "(dp/dn = rho0/dt (u* - u_wall) . n, the projection's own)",
+            str,
+            choices=WALL_PRESSURES,
         ),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
         Parameter(
@@ -533,6 +542,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         shifting_order=values["shifting_order"],
         viscous_order=values["viscous_order"],
         projection=values["projection"],
+        wall_pressure=values["wall_pressure"],
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         preconditioner=resolve_preconditioner(values["preconditioner"], capacity),
