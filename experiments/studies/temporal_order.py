@@ -39,12 +39,12 @@ CASES = {
     "cylinder-re100": (
         "cylinder",
         {"re": 100, "resolution": 8, "kick": 1.0, "t_end": 45.0, "average_window": 20.0},
-        ("strouhal", "cd_mean", "cl_amplitude"),
+        ("strouhal", "cd_mean", "cd_control_volume_mean", "cl_amplitude"),
     ),
     "cylinder-re40": (
         "cylinder",
         {"re": 40, "resolution": 8, "t_end": 40.0, "average_window": 10.0},
-        ("wake_length_over_d", "cd_mean"),
+        ("wake_length_over_d", "cd_mean", "cd_control_volume_mean"),
     ),
     "taylor-green-nx50": (
         "taylor-green",
@@ -107,7 +107,7 @@ def print_markdown(paths: list[pathlib.Path]) -> None:
     records = [json.loads(path.read_text()) for path in paths]
     for case in CASES:
         for name in CASES[case][2]:
-            rows = [r for r in records if case in r["cases"]]
+            rows = [r for r in records if name in r["cases"].get(case, {}).get("orders", {})]
             if not rows:
                 continue
             print(f"\n{case}, {name}:\n")
