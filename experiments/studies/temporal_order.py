@@ -149,14 +149,14 @@ def main() -> None:
         return
     overrides = parse_assignments(args.set)
     record = {**io.code_version(), "overrides": overrides, "cfl": list(CFLS), "cases": {}}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    path = RESULTS / f"{args.name}.json"
     for case in args.case:
         scene, values, names = CASES[case]
         values = {**values, **overrides}
         rows = run_case(scene, values, names)
         record["cases"][case] = {"values": values, "rows": rows, "orders": summarise(rows, names)}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{args.name}.json"
-    path.write_text(json.dumps(record, indent=1))
+        path.write_text(json.dumps(record, indent=1))  # each finished case is kept
     print_markdown([path])
 
 
