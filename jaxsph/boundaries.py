@@ -331,18 +331,18 @@ def wall_pairs(config: Config, state: State, pairs, geometry: SolidGeometry):
 
 
 def wall_normal_velocity(
-    pairs, predicted: Float[Array, "n 2"], geometry: SolidGeometry, is_fluid, is_wall
+    pairs, velocity: Float[Array, "n 2"], geometry: SolidGeometry, is_fluid, is_wall
 ) -> tuple[Float[Array, "n k"], Float[Array, "n k"], Float[Array, "n k 2"]]:
     """(delta, gap, n) per fluid-wall pair, either way round (0 on other pairs): n is the
     normal (into the solid) at the fluid particle of the solid the wall particle belongs to,
-    delta = (u_f - u_w) . n the fluid's velocity normal to that wall relative to the wall
-    particle's, and gap = n . (x_w - x_f).
+    delta = (v_f - v_w) . n of the given velocities (or velocity changes) v, and
+    gap = n . (x_w - x_f).
 
-    The projection's Neumann condition at a wall, dp/dn = rho0 / dt (u* - u_w) . n, puts
-    p_w - p_f = rho0 / dt delta gap across each pair (Chorin 1968; Brown, Cortez & Minion
-    2001): with it the corrector u^{n+1} = u* - dt / rho0 grad p brings the normal velocity
-    to the wall's. The fluid particle's normal, not the wall particle's: on a curved wall
-    the latter turns with the pair, and would count tangential flow as normal.
+    With v the predictor's change of velocity, u* - u^n = dt (nu <lap u> + f), the wall's
+    Neumann condition from the normal component of the momentum equation, dp/dn =
+    rho0 (nu lap u + f) . n (Gresho & Sani 1987), puts p_w - p_f = rho0 / dt delta gap across
+    each pair. The fluid particle's normal, not the wall particle's: on a curved wall the
+    latter turns with the pair, and would count tangential flow as normal.
     """
     fluid_row = pairs.mask & is_fluid[:, None] & pairs.gather(is_wall)
     wall_row = pairs.mask & is_wall[:, None] & pairs.gather(is_fluid)
@@ -356,7 +356,7 @@ def wall_normal_velocity(
     # r_ij = x_i - x_j: from a fluid row u_f - u_w = u_i - u_j and x_w - x_f = -r_ij; from a
     # wall row both change sign
     sign = jnp.where(fluid_row, 1.0, jnp.where(wall_row, -1.0, 0.0))
-    delta = sign * jnp.sum((predicted[:, None] - pairs.gather(predicted)) * normal, -1)
+    delta = sign * jnp.sum((velocity[:, None] - pairs.gather(velocity)) * normal, -1)
     gap = -sign * jnp.sum(normal * pairs.r_ij, -1)
     return delta, gap, normal
 

@@ -278,7 +278,7 @@ def make_step(config: Config):
 
         def pressure_field(p, jumps=None):
             """p with the Neumann particles' pressure extrapolated from the fluid at x^{n+1/2}
-            (with ``jumps``: across the walls by the projection's condition)."""
+            (with ``jumps``: across the walls by the momentum equation's normal component)."""
             if not extrapolates:
                 return p
             return boundaries.extrapolate_wall_pressure(
@@ -339,15 +339,18 @@ def make_step(config: Config):
         if buffers is not None and buffers.budget_relaxation > 0:
             source = source + boundaries.budget_source(buffers, state, params, config.dx)
         jumps = None
-        if config.wall_pressure == "projection" and config.has_walls:
+        if config.wall_pressure == "momentum" and config.has_walls:
+            # the predictor's change of velocity without pressure, dt (nu <lap u> + f), on the
+            # fluid; the walls at rest or in steady motion
+            change = jnp.where(fluid[:, None], dt * accel, 0.0)
             delta, gap, normal = boundaries.wall_normal_velocity(
-                pairs, u_star, solids, fluid, state.is_wall
+                pairs, change, solids, fluid, state.is_wall
             )
             jumps = params.density / dt * delta * gap
-            # the wall pairs' normal flux enters as the Neumann data (sum_j c_ij (p_i - p_j)
-            # over them is -sum_j c_ij jump_ij), so the divergence keeps only their
-            # tangential part: u_w - u*_f less its normal part -delta n
-            # (docs/validation/cylinder.md, "Order in time")
+            # that change's normal flux through the wall pairs enters as the Neumann data
+            # (sum_j c_ij (p_i - p_j) over them is -sum_j c_ij jump_ij), so the divergence's
+            # wall pairs drop its normal part, -delta n (docs/validation/cylinder.md,
+            # "The momentum equation's condition at the wall")
             delta_f = jnp.where(fluid[:, None], delta, 0.0)
             normal_div = operators.pair_divergence(
                 pairs, -delta_f * normal[..., 0], -delta_f * normal[..., 1], volume, correction

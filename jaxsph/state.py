@@ -83,7 +83,7 @@ GRADIENT_MODELS = ("sum", "difference", "corrected", "blend")
 LAPLACIAN_MOMENTS = ("trace", "tensor")
 SHIFTING_MODELS = ("xu", "fickian")
 PROJECTIONS = ("non_incremental", "incremental")
-WALL_PRESSURES = ("adami", "projection")
+WALL_PRESSURES = ("adami", "momentum")
 WALL_VELOCITY_MODELS = ("proper", "pseudo", "free_slip")
 PRECISIONS = ("float32", "float64")
 PRECONDITIONERS = ("jacobi", "multigrid")
@@ -136,11 +136,11 @@ class Config:
             drop its particle-scale modes, and the PPE solves for the increment
             p^{n+1} - S p^n, so the approximate projection's error acts on an O(dt) increment,
             not on the whole pressure).
-        wall_pressure: the Neumann condition that the wall particles' pressure and the
-            PPE's wall rows carry: "adami" (Adami et al. 2012: dp/dn = rho f . n, f the body
-            force; the PPE's wall rows pass no flux) or "projection" (the projection's own
-            condition dp/dn = rho0 / dt (u* - u_w) . n, ``boundaries.projection_jumps``,
-            which also cancels the predicted velocity's normal component at the wall).
+        wall_pressure: the Neumann condition of the pressure at walls: "adami" (Adami et al.
+            2012: the wall particles' pressure extrapolated with dp/dn = rho f . n; the PPE's
+            wall rows pass no flux) or "momentum" (the normal component of the momentum
+            equation, dp/dn = rho0 (nu lap u + f) . n, in the PPE's wall rows as data and in
+            the wall particles' pressure; ``boundaries.wall_normal_velocity``).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).

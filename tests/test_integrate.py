@@ -351,34 +351,32 @@ def test_incremental_projection_holds_the_lid_driven_cavity():
     assert abs(errors["incremental"] / errors["non_incremental"] - 1) < 0.3
 
 
-def test_projection_wall_pressure_projects_a_uniform_velocity_out_of_a_closed_box():
-    """A uniform velocity in a closed box is a pure gradient: the projection onto
-    divergence-free fields with u . n = 0 at the walls takes it to zero. The projection's
-    Neumann condition at the walls (``wall_pressure="projection"``) makes the pressure the
-    linear one that does (measured at nx 12: an rms 12 % of the initial speed left, most of
-    it in the corners, where the nearest wall's normal is the only one a fluid particle
-    sees); with Adami's condition (dp/dn = 0 without a body force) the PPE's wall rows
-    carry about half of that pressure's flux and half of the velocity stays (55 %)."""
-    left = {}
-    for wall_pressure in ("adami", "projection"):
-        scene = scenes.build(
-            "lid-driven-cavity",
-            {
-                "nx": 12,
-                "re": 1e4,
-                "shifting": False,
-                "cg_tol": 1e-10,
-                "preconditioner": "jacobi",
-                "wall_pressure": wall_pressure,
-            },
-        )
-        state = scene.state
-        fluid = state.is_fluid
-        uniform = jnp.where(fluid[:, None], jnp.array([0.3, -0.5]), state.velocity)
-        state = eqx.tree_at(lambda s: s.velocity, state, uniform)
-        new, _ = jax.jit(make_step(scene.config))(state, scene.params)
-        speed2 = np.sum(np.asarray(new.velocity)[np.asarray(fluid)] ** 2, axis=1)
-        left[wall_pressure] = float(np.sqrt(np.mean(speed2) / 0.34))
-    print("rms speed left / initial", left)
-    assert left["projection"] < 0.15
-    assert left["adami"] > 0.4
+def test_momentum_wall_pressure_holds_a_tank_at_rest_under_gravity():
+    """A fluid at rest between walls under gravity is in hydrostatic balance: the step must
+    keep it at rest. With the momentum equation's normal component as the walls' Neumann
+    condition in the PPE too (``wall_pressure="momentum"``) the step's pressure is the
+    hydrostatic one (measured: rms speed 0.6 % of g dt after 20 steps, nx 12); with Adami's
+    condition the PPE's wall rows pass no flux, the solve carries about half of the
+    hydrostatic gradient's flux, and a spurious flow of 64 % of g dt stays."""
+    speeds, slopes = {}, {}
+    for wall_pressure in ("adami", "momentum"):
+        overrides = {
+            "nx": 12,
+            "shifting": False,
+            "cg_tol": 1e-10,
+            "preconditioner": "jacobi",
+            "wall_pressure": wall_pressure,
+        }
+        scene = scenes.build("poiseuille", overrides)
+        params = eqx.tree_at(lambda p: p.body_force, scene.params, jnp.array([0.0, -1.0]))
+        state = eqx.tree_at(lambda s: s.velocity, scene.state, jnp.zeros_like(scene.state.velocity))
+        final, _, _ = rollout(scene.config, state, params, 20)
+        fluid = np.asarray(final.is_fluid)
+        speed2 = np.sum(np.asarray(final.velocity)[fluid] ** 2, axis=1)
+        speeds[wall_pressure] = float(np.sqrt(np.mean(speed2)) / params.dt)
+        y, p = np.asarray(final.position)[fluid, 1], np.asarray(final.pressure)[fluid]
+        slopes[wall_pressure] = float(np.polyfit(y, p, 1)[0])
+    print("rms speed / (g dt)", speeds, "dp/dy", slopes)
+    assert speeds["momentum"] < 0.02
+    assert abs(slopes["momentum"] + 1.0) < 0.01
+    assert speeds["adami"] > 0.3

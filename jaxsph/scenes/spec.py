@@ -228,8 +228,8 @@ def numerics_parameters(
         Parameter(
             "wall_pressure",
             "adami",
-            "Neumann condition of the wall pressure: adami (dp/dn = rho f . n) or projection "
-            "(dp/dn = rho0/dt (u* - u_wall) . n, the projection's own)",
+            "Neumann condition of the wall pressure: adami (dp/dn = rho f . n) or momentum "
+            "(dp/dn = rho0 (nu lap u + f) . n, in the PPE's wall rows too)",
             str,
             choices=WALL_PRESSURES,
         ),
