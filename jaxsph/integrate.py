@@ -350,7 +350,7 @@ def make_step(config: Config):
             # that change's normal flux through the wall pairs enters as the Neumann data
             # (sum_j c_ij (p_i - p_j) over them is -sum_j c_ij jump_ij), so the divergence's
             # wall pairs drop its normal part, -delta n (docs/validation/cylinder.md,
-            # "The momentum equation's condition at the wall")
+            # "The wall's pressure condition")
             delta_f = jnp.where(fluid[:, None], delta, 0.0)
             normal_div = operators.pair_divergence(
                 pairs, -delta_f * normal[..., 0], -delta_f * normal[..., 1], volume, correction
