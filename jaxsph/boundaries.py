@@ -469,6 +469,7 @@ def buffer_transitions(buffers, state: State, params: Params) -> State:
         status=status,
         id=ids.astype(jnp.int32),
         next_id=(state.next_id + jnp.sum(take)).astype(jnp.int32),
+        divergence_residual=jnp.where(kind == Kind.FLUID, state.divergence_residual, 0.0),
     )
 
 

@@ -175,10 +175,11 @@ def read_checkpoint(path: str | os.PathLike) -> Checkpoint:
     if _digest(state, history, meta) != stored:
         raise CheckpointError(f"checkpoint {name!r} is corrupt: SHA-256 checksum mismatch")
     info = json.loads(meta)
-    expected = {f.name for f in dataclasses.fields(State)}
-    if info.get("format") == FORMAT and set(state) == expected - set(_ADDED_IDS):
+    if info.get("format") == FORMAT and "divergence_residual" not in state:
+        state = with_zero_residual(name, state)
+    if info.get("format") == FORMAT and not set(_ADDED_IDS) & set(state):
         state = _with_ids(name, state)
-    if info.get("format") != FORMAT or set(state) != expected:
+    if info.get("format") != FORMAT or set(state) != {f.name for f in dataclasses.fields(State)}:
         raise CheckpointError(f"{name!r} is not a {FORMAT} file")
     return Checkpoint(
         scene=info["scene"],
@@ -269,6 +270,19 @@ def _check_matches(path, checkpoint, scene, params, defaults) -> None:
 
 
 _ADDED_IDS = ("id", "next_id")
+
+
+def with_zero_residual(name: str, state: dict) -> dict:
+    """A stored state (arrays by field name) written before ``State.divergence_residual``
+    was carried, with a zero one, announced with a ``CheckpointWarning``."""
+    warnings.warn(
+        f"checkpoint {name!r} has no divergence residual (written before it was carried): "
+        "the run goes on from zero, which changes the next steps where the feedback acts "
+        "(residual_cfl > 0 and dt < residual_cfl h / U)",
+        CheckpointWarning,
+        stacklevel=3,
+    )
+    return {**state, "divergence_residual": np.zeros_like(state["pressure"])}
 
 
 def _with_ids(name: str, state: dict) -> dict:

@@ -13,7 +13,9 @@ velocities, free-slip walls the tangential velocity of the fluid around them):
 2. pressure (seed Eq. 1) at x^{n+1/2}:
    ``<lap p> = rho0/dt <div u*> - rho0/2 tr(grad u^n grad u^n) + alpha (rho0 - rho)/dt^2``,
    in a channel plus the uniform source that holds its fluid count
-   (``boundaries.budget_source``);
+   (``boundaries.budget_source``); with ``Config.residual_feedback`` the divergence the last
+   projection left, r^n, enters as ``div u* - (1 - dt/tau)^+ r^n``: it is fed back at the
+   rate dt/tau, not in full each step;
 3. corrector ``u^{n+1} = u* - dt <grad p / rho>`` with the configured gradient model;
 4. optional particle shifting (Xu et al. 2009) of the fluid at x^{n+1/2} with the Taylor
    transfer of u^{n+1} and p^{n+1} (to second order in u when ``Config.shifting_order`` is
@@ -330,14 +332,23 @@ def make_step(config: Config):
         # the points by dt/2 u changes the divergence by -dt/2 tr(grad u grad u)
         jac = operators.difference_gradient(pairs, state.velocity, volume, correction)
         div = operators.divergence(pairs, u_star, volume, correction)
+        carried = 0.0
+        if config.residual_feedback:
+            # what the last projection left is fed back at the rate 1/tau, not in full each
+            # step: the solve does not remove it, so each feedback would act once per step
+            # (docs/validation/cylinder.md, "Feeding back what the projection leaves")
+            keep = jnp.clip(1.0 - dt / params.residual_time, 0.0, 1.0)
+            carried = jnp.where(fluid, keep * state.divergence_residual, 0.0)
         strain = jnp.einsum("nab,nba->n", jac, jac)
         source = (
-            params.density / dt * div
+            params.density / dt * (div - carried)
             - 0.5 * params.density * strain
             + params.alpha * (params.density - rho) / dt**2
         )
         if buffers is not None and buffers.budget_relaxation > 0:
             source = source + boundaries.budget_source(buffers, state, params, config.dx)
+        if config.residual_feedback:  # the divergence the solve asks of u^{n+1}
+            asked = div - carried - dt / params.density * source
         jumps = None
         if config.wall_pressure == "momentum" and config.has_walls:
             # the predictor's change of velocity without pressure, dt (nu <lap u> + f), on the
@@ -377,6 +388,10 @@ def make_step(config: Config):
         # a_p being linear in p); 4. drift x^{n+1} = x^{n+1/2} + dt/2 u^{n+1}
         a_p = pressure_accel(p)
         u_new = jnp.where(fluid[:, None], u_star + dt * (a_p - a_old), state.velocity)
+        left = state.divergence_residual
+        if config.residual_feedback:
+            left = operators.divergence(pairs, u_new, volume, correction) - asked
+            left = jnp.where(fluid, left, 0.0)
         # the forces below use p and the pairs at x^{n+1/2}; the state carries the transfer
         x_shifted, p_new = state.position, p
         shift_stats = (jnp.zeros((), dtype=x_half.dtype),) * 2
@@ -428,6 +443,7 @@ def make_step(config: Config):
             | health_bits(config, state, x_new, u_new, residual, density_error),
             id=state.id,
             next_id=state.next_id,
+            divergence_residual=left,
         )
         if buffers is not None:
             new = boundaries.buffer_transitions(buffers, new, params)

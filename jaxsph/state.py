@@ -141,6 +141,11 @@ class Config:
             wall rows pass no flux) or "momentum" (the normal component of the momentum
             equation, dp/dn = rho0 (nu lap u + f) . n, in the PPE's wall rows as data and in
             the wall particles' pressure; ``boundaries.wall_normal_velocity``).
+        residual_feedback: carry the divergence that each projection leaves
+            (``State.divergence_residual``) to the next step and feed it back at the rate
+            ``dt / Params.residual_time`` instead of in full (the approximate projection does
+            not remove it, so a full feedback every step acts once per step: its effect per
+            unit time would grow as dt falls).
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
@@ -181,6 +186,7 @@ class Config:
     viscous_order: int = 1
     projection: str = "non_incremental"
     wall_pressure: str = "adami"
+    residual_feedback: bool = False
     body_force: bool = False
     buffers: ChannelBuffers | None = None
     force_solid: int | None = None
@@ -344,6 +350,8 @@ class Params(eqx.Module):
         gradient_blend: b in [0, 1] for gradient_model "blend" (0 = sum, 1 = corrected).
         body_force: acceleration f applied to fluid particles, shape [2].
         inflow_speed: mean inflow speed U of a channel with buffers.
+        residual_time: tau, the time over which the divergence a projection leaves is fed
+            back (``Config.residual_feedback``); at dt >= tau in full every step.
     """
 
     viscosity: Float[Array, ""]
@@ -354,6 +362,7 @@ class Params(eqx.Module):
     gradient_blend: Float[Array, ""]
     body_force: Float[Array, " 2"]
     inflow_speed: Float[Array, ""]
+    residual_time: Float[Array, ""]
 
     @staticmethod
     def create(
@@ -366,6 +375,7 @@ class Params(eqx.Module):
         gradient_blend: float = 1.0,
         body_force: tuple[float, float] = (0.0, 0.0),
         inflow_speed: float = 0.0,
+        residual_time: float = 0.0,
         dtype=jnp.float64,
     ) -> Params:
         def scalar(x):
@@ -380,6 +390,7 @@ class Params(eqx.Module):
             gradient_blend=scalar(gradient_blend),
             body_force=jnp.asarray(body_force, dtype=dtype),
             inflow_speed=scalar(inflow_speed),
+            residual_time=scalar(residual_time),
         )
 
 
@@ -400,9 +411,13 @@ class State(eqx.Module):
             (``relabelled``, the cell sort); a slot the channel buffers refill takes a new id
             (``boundaries.buffer_transitions``). int32: at most 2**31 - 1 ids per run.
         next_id: the lowest id not yet given (ids are 0..next_id-1).
+        divergence_residual: [N] the divergence the last projection left on the fluid,
+            div u^{n+1} at x^{n+1/2} minus the divergence its solve asked for (zero unless
+            ``Config.residual_feedback``).
 
     ``id`` and ``next_id`` default to ``0..N-1`` (slot order) and N; they never enter the
-    physics, so a trajectory does not depend on them.
+    physics, so a trajectory does not depend on them. ``divergence_residual`` defaults to
+    zeros.
     """
 
     position: Float[Array, "n 2"]
@@ -416,6 +431,7 @@ class State(eqx.Module):
     status: Int[Array, ""]
     id: Int[Array, " n"] = None  # type: ignore[assignment]  # filled in __post_init__
     next_id: Int[Array, ""] = None  # type: ignore[assignment]
+    divergence_residual: Float[Array, " n"] = None  # type: ignore[assignment]
 
     def __post_init__(self):
         n = self.kind.shape[0]
@@ -423,6 +439,8 @@ class State(eqx.Module):
             self.id = jnp.arange(n, dtype=jnp.int32)
         if self.next_id is None:
             self.next_id = jnp.asarray(n, dtype=jnp.int32)
+        if self.divergence_residual is None:
+            self.divergence_residual = jnp.zeros_like(self.pressure)
 
     def relabelled(self, order: Int[Array, " n"]) -> State:
         """The same particles, slot i holding the particle of former slot ``order[i]`` (a

@@ -72,6 +72,7 @@ from jaxsph.checkpoint import (
     CheckpointWarning,
     _digest,
     prune,
+    with_zero_residual,
     write_verified,
 )
 from jaxsph.driver import (
@@ -499,6 +500,8 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     if _digest(arrays, series, text) != stored:
         raise CheckpointError(f"checkpoint {name!r} is corrupt: SHA-256 checksum mismatch")
     info = json.loads(text)
+    if info.get("format") == FORMAT and "divergence_residual" not in arrays:
+        arrays = with_zero_residual(name, arrays)
     if info.get("format") != FORMAT or set(arrays) != {f.name for f in dataclasses.fields(State)}:
         raise CheckpointError(f"{name!r} is not a {FORMAT} file")
     n_members = len(info["indices"])

@@ -289,9 +289,9 @@ def test_second_order_shift_transfer_removes_the_shifting_anti_diffusion():
 def test_midpoint_viscous_predictor_removes_the_first_order_time_error():
     """TGV Re 10, nx 16, no shifting, t = 0.2 at dt = 0.008, 0.004, 0.002 (the viscous limit is
     0.0083): the explicit Euler predictor over-damps by O(nu k^2 dt), so its kinetic-energy
-    error moves by about half each time dt halves (measured 0.024, 0.079, 0.108: order 0.95);
-    the midpoint predictor's moves 30x less (0.1308, 0.1323, 0.1342). What stays is the
-    resolution's own error (+13 % at nx 16)."""
+    error moves by about half each time dt halves (measured 0.016, 0.067, 0.092: order 1.0);
+    the midpoint predictor's moves 25x less (0.1213, 0.1190, 0.1184). What stays is the
+    resolution's own error (+12 % at nx 16)."""
     from jaxsph.scenes.taylor_green import kinetic_energy_error
 
     spread = {}
@@ -304,9 +304,9 @@ def test_midpoint_viscous_predictor_removes_the_first_order_time_error():
             assert result.summary["status"] == "ok"
             errors.append(float(kinetic_energy_error(scene.state, result.final, 10.0)))
         print(f"viscous_order {order}: KE errors {errors}")
-        assert errors[0] < errors[1] < errors[2]  # both under-shoot the dt -> 0 limit
-        spread[order] = errors[2] - errors[0]
-        if order == 1:  # first order: halving dt halves the change
+        spread[order] = abs(errors[2] - errors[0])
+        if order == 1:  # first order: under-shoots the dt -> 0 limit, halving dt halves the change
+            assert errors[0] < errors[1] < errors[2]
             ratio = (errors[1] - errors[0]) / (errors[2] - errors[1])
             assert 1.4 < ratio < 2.8
     assert spread[2] < 0.1 * spread[1]
@@ -355,9 +355,9 @@ def test_momentum_wall_pressure_holds_a_tank_at_rest_under_gravity():
     """A fluid at rest between walls under gravity is in hydrostatic balance: the step must
     keep it at rest. With the momentum equation's normal component as the walls' Neumann
     condition in the PPE too (``wall_pressure="momentum"``) the step's pressure is the
-    hydrostatic one (measured: rms speed 0.6 % of g dt after 20 steps, nx 12); with Adami's
-    condition the PPE's wall rows pass no flux, the solve carries about half of the
-    hydrostatic gradient's flux, and a spurious flow of 64 % of g dt stays."""
+    hydrostatic one (measured: rms speed 1.0 % of g dt after 20 steps, nx 12); with Adami's
+    condition the PPE's wall rows pass no flux, the solve carries part of the hydrostatic
+    gradient's flux, and a spurious flow of 109 % of g dt stays."""
     speeds, slopes = {}, {}
     for wall_pressure in ("adami", "momentum"):
         overrides = {
@@ -380,3 +380,43 @@ def test_momentum_wall_pressure_holds_a_tank_at_rest_under_gravity():
     assert speeds["momentum"] < 0.02
     assert abs(slopes["momentum"] + 1.0) < 0.01
     assert speeds["adami"] > 0.3
+
+
+def test_the_divergence_a_projection_leaves_is_fed_back_over_its_time_not_each_step():
+    """``residual_cfl``: what a projection leaves is fed back at the rate dt / tau, so a
+    divergence defect decays as (1 - dt / tau)^n, about exp(-t / tau) whatever the step, where
+    the classic projection (``residual_cfl=0``) answers all of it in the first step. A
+    periodic box at rest carrying a defect r0 (a smooth mode): after t = tau at dt = tau / 4
+    and tau / 8 it holds (3/4)^4 = 0.316 and (7/8)^8 = 0.344 of r0, in the carried residual
+    and in the velocity's own divergence."""
+    from jaxsph import operators
+    from jaxsph.integrate import correction_for
+    from jaxsph.neighbors import find_neighbors
+
+    base = {"nx": 16, "shifting": False, "cg_tol": 1e-10, "preconditioner": "jacobi"}
+    tau = scenes.build("taylor-green", base).params.residual_time
+    for substeps in (4, 8):
+        scene = scenes.build("taylor-green", {**base, "dt": float(tau) / substeps})
+        x = np.asarray(scene.state.position)
+        r0 = 1e-3 * np.cos(2 * np.pi * x[:, 0]) * np.cos(2 * np.pi * x[:, 1])
+        state = eqx.tree_at(
+            lambda s: (s.velocity, s.divergence_residual),
+            scene.state,
+            (jnp.zeros_like(scene.state.velocity), jnp.asarray(r0)),
+        )
+        final, _, _ = rollout(scene.config, state, scene.params, substeps)
+        law = (1 - 1 / substeps) ** substeps
+        carried = np.asarray(final.divergence_residual)
+        # the velocity's divergence at the last step's geometry (its drift is dt/2 u ~ 1e-6 dx)
+        pairs = operators.pair_geometry(
+            scene.config, final.position, find_neighbors(scene.config, final.position, final.active)
+        )
+        volume = final.mass / final.density
+        correction = correction_for(scene.config, pairs, volume)
+        div = np.asarray(operators.divergence(pairs, final.velocity, volume, correction))
+        print(
+            f"dt = tau / {substeps}: carried {carried @ r0 / (r0 @ r0):.4f}, "
+            f"div u {div @ r0 / (r0 @ r0):.4f}, law {law:.4f}"
+        )
+        assert abs(carried @ r0 / (r0 @ r0) / law - 1) < 0.03
+        assert abs(div @ r0 / (r0 @ r0) / law - 1) < 0.03

@@ -6,7 +6,8 @@ each metric f gets the observed order p = log2((f(4 dt) - f(2 dt)) / (f(2 dt) - 
 the last three steps, the Richardson extrapolation f(0) = f(dt) + (f(dt) - f(2 dt)) / (2^p - 1)
 from the same three, and the error of each run against that extrapolation. Writes
 docs/figures/temporal_order/NAME.json (``--name``, default ``defaults``), whose tables the docs
-carry (``--table``).
+carry (``--table``). A record without the resolved parameters of its runs predates
+``residual_cfl`` and ran the classic projection: its rows are labelled ``residual_cfl=0``.
 
     python experiments/studies/temporal_order.py                      # every case
     python experiments/studies/temporal_order.py --case cylinder-re100 --set viscous_order=2 \
@@ -54,8 +55,9 @@ CASES = {
 }
 
 
-def run_case(scene: str, values: dict, names: tuple[str, ...]) -> list[dict]:
-    rows = []
+def run_case(scene: str, values: dict, names: tuple[str, ...]) -> tuple[list[dict], dict]:
+    """The rows at each cfl, and the resolved parameters of the run at cfl 0.25."""
+    rows, resolved = [], {}
     for cfl in CFLS:
         start = time.perf_counter()
         with warnings.catch_warnings():
@@ -71,7 +73,9 @@ def run_case(scene: str, values: dict, names: tuple[str, ...]) -> list[dict]:
         }
         print(json.dumps(row), flush=True)
         rows.append(row)
-    return rows
+        if cfl == 0.25:
+            resolved = result.summary["params"]
+    return rows, resolved
 
 
 def observed_order(values: list[float | None]) -> dict:
@@ -122,7 +126,10 @@ def print_markdown(paths: list[pathlib.Path]) -> None:
                 fit = entry["orders"][name]
                 values = [row[name] for row in entry["rows"]]
                 shown = " | ".join("-" if v is None else f"{v:.4g}" for v in values)
-                label = ", ".join(f"{k}={v}" for k, v in record["overrides"].items()) or "defaults"
+                shown_overrides = dict(record["overrides"])
+                if "params" not in entry:  # recorded before the feedback: the classic projection
+                    shown_overrides.setdefault("residual_cfl", 0)
+                label = ", ".join(f"{k}={v}" for k, v in shown_overrides.items()) or "defaults"
                 order = "-" if fit["order"] is None else f"{fit['order']:.2g}"
                 limit = "-" if fit["extrapolated"] is None else f"{fit['extrapolated']:.4g}"
                 error = fit["error_percent"][CFLS.index(0.25)]
@@ -154,8 +161,13 @@ def main() -> None:
     for case in args.case:
         scene, values, names = CASES[case]
         values = {**values, **overrides}
-        rows = run_case(scene, values, names)
-        record["cases"][case] = {"values": values, "rows": rows, "orders": summarise(rows, names)}
+        rows, resolved = run_case(scene, values, names)
+        record["cases"][case] = {
+            "values": values,
+            "params": resolved,
+            "rows": rows,
+            "orders": summarise(rows, names),
+        }
         path.write_text(json.dumps(record, indent=1))  # each finished case is kept
     print_markdown([path])
 

@@ -233,6 +233,15 @@ def numerics_parameters(
             str,
             choices=WALL_PRESSURES,
         ),
+        Parameter(
+            "residual_cfl",
+            0.25,
+            "the divergence each projection leaves is fed back over tau = residual_cfl h / U, "
+            "not every step (0: every step, the classic projection)",
+            float,
+            0,
+            CFL_MAX,
+        ),
         Parameter("laplacian_renormalised", True, "renormalise the Morris Laplacian", bool),
         Parameter(
             "laplacian_moment",
@@ -471,6 +480,7 @@ def scene_params(
         alpha=values["alpha"],
         shift_coefficient=values["shift_coefficient"],
         gradient_blend=values["gradient_blend"],
+        residual_time=values["residual_cfl"] * config.h / u_ref,
         dtype=config.dtype,
         **extra,
     )
@@ -543,6 +553,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         viscous_order=values["viscous_order"],
         projection=values["projection"],
         wall_pressure=values["wall_pressure"],
+        residual_feedback=values["residual_cfl"] > 0,
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         preconditioner=resolve_preconditioner(values["preconditioner"], capacity),
