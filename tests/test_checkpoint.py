@@ -390,3 +390,34 @@ def test_a_parameter_added_since_the_checkpoint_matches_only_at_its_default(scen
         )
     with pytest.raises(ParameterError, match="new_option = None there, 1.5 here"):
         find_checkpoint(folder, scene=TGV, params=newer)  # no defaults: a difference
+
+
+def test_a_checkpoint_without_the_divergence_residual_resumes_from_zero_with_a_warning(tmp_path):
+    """Files written before the step carried the divergence a projection leaves have no
+    state/divergence_residual: they read with a zero one and say so."""
+    from jaxsph.checkpoint import _digest
+
+    scene = scenes.build("taylor-green", {"nx": 8, "t_end": 0.01})
+    ck = Checkpoint(
+        scene=scene.name,
+        params=scene.values,
+        chunk=1,
+        chunk_length=5,
+        n_steps=10,
+        state=eqx.tree_at(lambda s: s.divergence_residual, scene.state, jnp.ones(64)),
+        history={"time": np.zeros(5)},
+        snapshots=(),
+        dt=float(scene.params.dt),
+        snapshot_every=0,
+    )
+    path = write_checkpoint(tmp_path, ck)
+    assert np.asarray(read_checkpoint(path).state.divergence_residual).tolist() == [1] * 64
+    with h5py.File(path, "r+") as f:
+        del f["state/divergence_residual"]
+        state = {k: f["state"][k][()] for k in f["state"]}
+        history = {k: f["history"][k][()] for k in f["history"]}
+        f.attrs["sha256"] = _digest(state, history, str(f.attrs["meta"]))
+    with pytest.warns(CheckpointWarning, match="no divergence residual"):
+        old = read_checkpoint(path)
+    assert not np.asarray(old.state.divergence_residual).any()
+    np.testing.assert_array_equal(np.asarray(old.state.velocity), np.asarray(scene.state.velocity))

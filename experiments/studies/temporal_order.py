@@ -128,7 +128,7 @@ def print_markdown(paths: list[pathlib.Path]) -> None:
                 shown = " | ".join("-" if v is None else f"{v:.4g}" for v in values)
                 shown_overrides = dict(record["overrides"])
                 if "params" not in entry:  # recorded before the feedback: the classic projection
-                    shown_overrides.setdefault("residual_cfl", 0)
+                    shown_overrides = {"residual_cfl": 0, **shown_overrides}
                 label = ", ".join(f"{k}={v}" for k, v in shown_overrides.items()) or "defaults"
                 order = "-" if fit["order"] is None else f"{fit['order']:.2g}"
                 limit = "-" if fit["extrapolated"] is None else f"{fit['extrapolated']:.4g}"
