@@ -64,16 +64,18 @@ def build(values: dict) -> Scene:
     position = np.concatenate([fluid, walls])
     velocity = np.concatenate([np.zeros_like(fluid), wall_velocity])
     kind = np.concatenate([np.full(len(fluid), Kind.FLUID), np.full(len(walls), Kind.WALL)])
+    viscosity = 1.0 / re
     config = make_config(
         values,
         capacity=checked_capacity(values, len(position)),
         dx=dx,
+        u_ref=1.0,
+        viscosity=viscosity,
         lower=(-layers * dx, -layers * dx),
         upper=(1.0 + layers * dx, 1.0 + layers * dx),
         periodic=(False, False),
         solids=(BoxExterior(lower=(0.0, 0.0), upper=(1.0, 1.0)),),
     )
-    viscosity = 1.0 / re
     state = initial_state(
         config, position=position, velocity=velocity, kind=kind, mass=lattice_mass(config, 1.0)
     )

@@ -239,10 +239,14 @@ def build(values: dict) -> Scene:
         fluid_particles=int(np.sum(kinds == Kind.FLUID)),
         budget_relaxation=values["budget_relaxation"],
     )
+    viscosity = 1.0 / values["re"]
+    peak = 1.5 if values["inflow_profile"] == "parabolic" else 1.0
     config = make_config(
         values,
         capacity=checked_capacity(values, len(position) + spare),
         dx=dx,
+        u_ref=SPEED_FACTOR * peak,
+        viscosity=viscosity,
         lower=(-buffer - margin, lower_y),
         upper=(length + buffer + margin, upper_y),
         periodic=(False, periodic_y),
@@ -270,8 +274,6 @@ def build(values: dict) -> Scene:
             half_width=dx,
         ),
     )
-    viscosity = 1.0 / values["re"]
-    peak = 1.5 if values["inflow_profile"] == "parabolic" else 1.0
     state = initial_state(
         config,
         position=position,

@@ -59,17 +59,19 @@ def build(values: dict) -> Scene:
     )
     position = np.concatenate([fluid, walls])
     kind = np.concatenate([np.full(len(fluid), Kind.FLUID), np.full(len(walls), Kind.WALL)])
+    viscosity = 1.0 / re
     config = make_config(
         values,
         capacity=checked_capacity(values, len(position)),
         dx=dx,
+        u_ref=1.0,
+        viscosity=viscosity,
         lower=(0.0, -layers * dx),
         upper=(columns * dx, 1.0 + layers * dx),
         periodic=(True, False),
         solids=(SlabWalls(axis=1, lower=0.0, upper=1.0),),
         body_force=True,
     )
-    viscosity = 1.0 / re
     force = 8.0 * viscosity
     state = initial_state(
         config,

@@ -521,8 +521,13 @@ def auto_cell_capacity(support_over_dx: float) -> int:
     return math.ceil(1.75 * support_over_dx**2 - 1e-9)
 
 
-def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
-    """Config from the shared numerical parameters plus scene geometry ``kwargs``."""
+def make_config(
+    values: dict, *, capacity: int, dx: float, u_ref: float, viscosity: float, **kwargs
+) -> Config:
+    """Config from the shared numerical parameters plus scene geometry ``kwargs``; the
+    speed ``u_ref`` and ``viscosity`` set the time step, which decides whether the residual
+    feedback acts (only where the step is shorter than its tau: at a step of tau or more it is
+    the classic projection, traced without it)."""
     cg_tol = values["cg_tol"] or (1e-8 if values["precision"] == "float64" else 1e-4)
     cutoff = support_radius(values, dx)
     for axis, periodic in enumerate(kwargs.get("periodic", ())):
@@ -534,6 +539,9 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
                 f"side of {length / dx:.0f} particles must hold 3 supports: raise the particle "
                 f"count to >= {math.ceil(3 * cutoff / dx - 1e-9)} per side or lower 'h_over_dx'"
             )
+    h = values["h_over_dx"] * dx
+    dt_max, _ = time_step(values, h=h, u_ref=u_ref, viscosity=viscosity)
+    residual_feedback = dt_max < values["residual_cfl"] * h / u_ref
     return Config(
         capacity=capacity,
         dx=dx,
@@ -553,7 +561,7 @@ def make_config(values: dict, *, capacity: int, dx: float, **kwargs) -> Config:
         viscous_order=values["viscous_order"],
         projection=values["projection"],
         wall_pressure=values["wall_pressure"],
-        residual_feedback=values["residual_cfl"] > 0,
+        residual_feedback=residual_feedback,
         cg_tol=cg_tol,
         cg_maxiter=values["cg_maxiter"],
         preconditioner=resolve_preconditioner(values["preconditioner"], capacity),

@@ -60,15 +60,17 @@ def build(values: dict) -> Scene:
     dx = 1.0 / nx
     position = lattice(nx, nx, dx)
     n = position.shape[0]
+    viscosity = 1.0 / re
     config = make_config(
         values,
         capacity=checked_capacity(values, n),
         dx=dx,
+        u_ref=1.0,
+        viscosity=viscosity,
         lower=(0.0, 0.0),
         upper=(1.0, 1.0),
         periodic=(True, True),
     )
-    viscosity = 1.0 / re
     state = initial_state(
         config,
         position=position,
