@@ -30,7 +30,7 @@ def test_poiseuille_proper_no_slip(t_end):
 
 def test_poiseuille_steady_error_converges_at_second_order():
     """The tensor-renormalised Laplacian keeps the sheared rows' curvature, so the steady error
-    falls at about order 2 (0.29 % -> 0.066 %); the trace factor stalled (0.77 -> 0.55 %)."""
+    falls at about order 2 (0.29 % -> 0.065 %); the trace factor stalled (0.76 -> 0.54 %)."""
     errors = [
         jaxsph.run("poiseuille", nx=nx).summary["metrics"]["u_linf_error_over_umax"]
         for nx in (20, 40)
@@ -41,3 +41,21 @@ def test_poiseuille_steady_error_converges_at_second_order():
 def test_lid_driven_cavity_re100_nx50():
     m = jaxsph.run("lid-driven-cavity", nx=50).summary["metrics"]
     assert m["ghia_u_rms"] <= 0.03 and m["ghia_v_rms"] <= 0.03
+
+
+def test_cylinder_steady_wake_converges_in_dt_with_the_residual_feedback():
+    """With the divergence a projection leaves fed back over tau = residual_cfl h / U and the
+    Fickian shift (never capped), halving dt from the default cfl moves the D/dx 8, Re 40
+    wake by 0.8 % and its drag by 0.01 % (docs/validation/cylinder.md, "Feeding back what
+    the projection leaves"); the classic step (residual_cfl 0) shortens it by 3-4 %."""
+    values = {"resolution": 8, "re": 40, "t_end": 40.0, "average_window": 10.0}
+    values["shifting_model"] = "fickian"
+    runs = {
+        (cfl, tau): jaxsph.run("cylinder", **values, cfl=cfl, residual_cfl=tau).summary["metrics"]
+        for cfl, tau in ((0.25, 0.25), (0.125, 0.25), (0.125, 0.0))
+    }
+    fed, half, classic = runs[0.25, 0.25], runs[0.125, 0.25], runs[0.125, 0.0]
+    wake = half["wake_length_over_d"] / fed["wake_length_over_d"]
+    assert abs(wake - 1) < 0.015
+    assert abs(half["cd_mean"] / fed["cd_mean"] - 1) < 0.003
+    assert classic["wake_length_over_d"] / fed["wake_length_over_d"] < 0.985
