@@ -145,7 +145,9 @@ class Config:
             (``State.divergence_residual``) to the next step and feed it back at the rate
             ``dt / Params.residual_time`` instead of in full (the approximate projection does
             not remove it, so a full feedback every step acts once per step: its effect per
-            unit time would grow as dt falls).
+            unit time would grow as dt falls). The scenes set it where the time-step limit is
+            shorter than tau (``scenes.spec.make_config``); elsewhere the step is the classic
+            projection.
         body_force: include ``Params.body_force`` in the predictor.
         buffers: inflow/outflow buffers of a channel (None: no buffers).
         force_solid: index into ``solids`` of the body whose force is recorded (None: none).
