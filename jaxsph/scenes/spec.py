@@ -406,6 +406,12 @@ class SceneSpec:
         return values
 
 
+def residual_time(values: dict, *, h: float, u_ref: float) -> float:
+    """tau = residual_cfl h / U, over which the step feeds back the divergence that each
+    projection leaves (``Config.residual_feedback``)."""
+    return values["residual_cfl"] * h / u_ref
+
+
 def time_step(values: dict, *, h: float, u_ref: float, viscosity: float) -> tuple[float, dict]:
     """dt from the advective (cfl h / U) and viscous (0.125 h^2 / nu) limits, or the explicit
     ``values['dt']`` checked against the hard limits (h / U and 0.125 h^2 / nu)."""
@@ -480,7 +486,7 @@ def scene_params(
         alpha=values["alpha"],
         shift_coefficient=values["shift_coefficient"],
         gradient_blend=values["gradient_blend"],
-        residual_time=values["residual_cfl"] * config.h / u_ref,
+        residual_time=residual_time(values, h=config.h, u_ref=u_ref),
         dtype=config.dtype,
         **extra,
     )
@@ -541,7 +547,7 @@ def make_config(
             )
     h = values["h_over_dx"] * dx
     dt_max, _ = time_step(values, h=h, u_ref=u_ref, viscosity=viscosity)
-    residual_feedback = dt_max < values["residual_cfl"] * h / u_ref
+    residual_feedback = dt_max < residual_time(values, h=h, u_ref=u_ref)
     return Config(
         capacity=capacity,
         dx=dx,
