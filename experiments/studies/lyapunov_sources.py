@@ -26,6 +26,7 @@ jax.config.update("jax_enable_x64", True)
 
 RESULTS = pathlib.Path(__file__).parents[1] / "results"
 CYLINDER = {
+    "shifting_model": "xu",  # the sources of Xu's shift and its tapered variant
     "re": 100.0,
     "resolution": 5,
     "upstream": 3.0,

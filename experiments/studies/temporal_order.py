@@ -8,6 +8,7 @@ from the same three, and the error of each run against that extrapolation. Write
 docs/figures/temporal_order/NAME.json (``--name``, default ``defaults``), whose tables the docs
 carry (``--table``). A record without the resolved parameters of its runs predates
 ``residual_cfl`` and ran the classic projection: its rows are labelled ``residual_cfl=0``.
+Cylinder rows name the shift they ran with (Xu's where the record does not say).
 
     python experiments/studies/temporal_order.py                      # every case
     python experiments/studies/temporal_order.py --case cylinder-re100 --set viscous_order=2 \
@@ -129,6 +130,10 @@ def print_markdown(paths: list[pathlib.Path]) -> None:
                 shown_overrides = dict(record["overrides"])
                 if "params" not in entry:  # recorded before the feedback: the classic projection
                     shown_overrides = {"residual_cfl": 0, **shown_overrides}
+                if CASES[case][0] == "cylinder" and "shifting_model" not in shown_overrides:
+                    # the cylinder's default shift changed: name the one each record ran with
+                    ran = entry.get("params", {}).get("shifting_model", "xu")
+                    shown_overrides = {**shown_overrides, "shifting_model": ran}
                 label = ", ".join(f"{k}={v}" for k, v in shown_overrides.items()) or "defaults"
                 order = "-" if fit["order"] is None else f"{fit['order']:.2g}"
                 limit = "-" if fit["extrapolated"] is None else f"{fit['extrapolated']:.4g}"

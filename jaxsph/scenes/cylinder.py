@@ -92,6 +92,9 @@ def parameters() -> tuple[Parameter, ...]:
             shifting=True,
             no_slip=True,
             preconditioner="multigrid",
+            # Xu's shift over-shoots at the default cfl and leaves St, Cd and L/D on dt; the
+            # Fickian one does not (docs/validation/cylinder.md, "Order in time")
+            shifting_model="fickian",
             # the second-order transfer removes the shifting anti-diffusion that lengthened the
             # steady wake at the default cfl (docs/validation/cylinder.md, "Tried and not kept")
             shifting_order=2,

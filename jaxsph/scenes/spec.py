@@ -144,6 +144,7 @@ def numerics_parameters(
     shifting: bool,
     no_slip: bool,
     preconditioner: str = "jacobi",
+    shifting_model: str = "xu",
     shifting_order: int = 1,
     viscous_order: int = 1,
     laplacian_moment: str = "trace",
@@ -190,7 +191,7 @@ def numerics_parameters(
         Parameter("shift_coefficient", 0.2, "shifting coefficient C", float, 0.0, 1.0),
         Parameter(
             "shifting_model",
-            "xu",
+            shifting_model,
             "shift law: xu (Xu et al. 2009) or fickian (Lind et al. 2012, A = 10 C)",
             str,
             choices=SHIFTING_MODELS,
