@@ -347,7 +347,7 @@ def test_no_shift_carries_a_particle_across_a_surface(small):
     point had between its wall particles): Xu's displacement alone carries particles across
     the surface into that void; the step's shift carries none across the surface of any
     solid and leaves every other shift as it was."""
-    config = dataclasses.replace(small.config, shifting_order=1)
+    config = dataclasses.replace(small.config, shifting_order=1, shifting_model="xu")
     disk = next(s for s in config.solids if isinstance(s, Disk))
     x, fluid = small.state.position, small.state.is_fluid
     depth = disk.sdf(x)

@@ -127,12 +127,38 @@ def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys)
     assert float(rows["pseudo"]["reference_difference_pct"]) == pytest.approx(-15.38, abs=0.01)
     printed = capsys.readouterr().out
     proper, pseudo = (
-        printed.index("Results at D/dx 10:"),
-        printed.index("Results at D/dx 10, pseudo"),
+        printed.index("Results at D/dx 10, Fickian shift:"),
+        printed.index("Results at D/dx 10, pseudo no-slip, Fickian shift:"),
     )
     assert proper < pseudo
     assert "| 20 | L/D 0.770 (0.91-0.94: -15.4 %) |" in printed[pseudo:]
-    assert "| 20, 10 | L/D -19.8 % | +0.0 % | +0.0 % | +0.0 % |" in printed[pseudo:]
+    assert "| 20, 10, Fickian | L/D -19.8 % | +0.0 % | +0.0 % | +0.0 % |" in printed[pseudo:]
+
+
+def test_a_row_run_with_another_shift_is_stored_tabled_and_commanded_apart(tmp_path, capsys):
+    """A record whose shift is not the scene's default keeps its own name and table, is not
+    paired with the default's rows, and its command line names the shift that reproduces it."""
+    store = tmp_path / "store"
+    store.mkdir()
+    for shift, wake in (("fickian", 2.40), ("xu", 2.30)):
+        record = _record(40.0, 10, wake=wake)
+        record["params"]["shifting_model"] = shift
+        record["command"] = "jaxsph run cylinder --set re=40 --checkpoint-every 250 --out d"
+        (store / f"{headline.record_name(record['params'])}.json").write_text(json.dumps(record))
+    assert sorted(p.name for p in store.iterdir()) == ["dx10_re40.json", "dx10_re40_xu.json"]
+    out_csv = tmp_path / "table.csv"
+    headline.main(
+        ["table", "--store", str(store), "--csv", str(out_csv), "--figure", str(tmp_path / "f.png")]
+    )
+    with out_csv.open() as f:
+        rows = {r["shifting_model"]: r for r in csv.DictReader(f)}
+    assert "shifting_model=" not in rows["fickian"]["command"]
+    assert "--set shifting_model=xu --checkpoint-every" in rows["xu"]["command"]
+    printed = capsys.readouterr().out
+    fickian, xu = printed.index("D/dx 10, Fickian shift:"), printed.index("D/dx 10, Xu's shift:")
+    assert fickian < xu
+    assert "| 40 | L/D 2.400 (2.13-2.35: +2.1 %) |" in printed[fickian:xu]
+    assert "| 40 | L/D 2.300 (2.13-2.35: in) |" in printed[xu:]
 
 
 def test_run_no_slip_pseudo_runs_the_proper_rows_with_pseudo_walls():

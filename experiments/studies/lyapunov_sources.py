@@ -42,6 +42,8 @@ VARIANTS = {
     "tgv taper": ("taylor-green", {**TGV, "shifting_taper": True}),
     "tgv no shift": ("taylor-green", {**TGV, "shifting": False}),
     "tgv taper cg 1e-12": ("taylor-green", {**TGV, "shifting_taper": True, "cg_tol": 1e-12}),
+    "tgv fickian": ("taylor-green", {**TGV, "shifting_model": "fickian"}),
+    "cylinder fickian": ("cylinder", {**CYLINDER, "shifting_model": "fickian"}),
     "cylinder xu": ("cylinder", CYLINDER),
     "cylinder taper": ("cylinder", {**CYLINDER, "shifting_taper": True}),
     "cylinder taper periodic sides": (

@@ -42,6 +42,7 @@ jax.config.update("jax_enable_x64", True)  # float64, the default precision, nee
 
 RESULTS = pathlib.Path(__file__).parents[1] / "results"
 BASE = {
+    "shifting_model": "xu",  # the stored record's shift (docs/validation/gradients.md)
     "resolution": 6,
     "upstream": 3.0,
     "downstream": 8.0,

@@ -132,8 +132,8 @@ def two_substeps(config, state, pairs, solids, params, volume, correction, lap_t
 
 def run_row(re: int, coefficient: float, cfl: float, variant: str | None) -> dict:
     values = {**CASES[re], "shift_coefficient": coefficient, "cfl": cfl, "snapshots": 0}
-    if variant == "fickian":  # a scene parameter, not a swapped function
-        values["shifting_model"] = "fickian"
+    # the study is of Xu's shift's step; the Fickian rows are its comparison
+    values["shifting_model"] = "fickian" if variant == "fickian" else "xu"
     scene = scenes.build("cylinder", values)
     if "kick" in CASES[re]:
         scene = scenes.perturbed(scene, PERTURBATION, SEED)

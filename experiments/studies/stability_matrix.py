@@ -51,6 +51,7 @@ def tgv_cases():
         yield {"gradient_model": model, "shifting": False}
     yield {"shifting": False}
     yield {"shift_coefficient": 1.0}
+    yield {"shifting_model": "fickian"}
     for cfl in (0.5, 1.0):
         yield {"cfl": cfl}
         yield {"cfl": cfl, "precision": "float32"}
@@ -69,7 +70,12 @@ def cylinder_cases():
     yield {}
     yield {"re": 1.0}
     yield {"re": 20.0}
+    yield {"re": 200.0}
     yield {"re": 1000.0}
+    yield {"shifting_model": "xu"}
+    yield {"shifting_model": "xu", "re": 1000.0}
+    yield {"shift_coefficient": 0.05}
+    yield {"shift_coefficient": 1.0}
     yield {"gradient_model": "sum", "shifting": False}
     yield {"gradient_model": "sum"}
     yield {"gradient_model": "difference"}

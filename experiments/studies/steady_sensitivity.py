@@ -36,7 +36,15 @@ OUTPUTS = ("wake_length_over_d", "cd_mean")
 # default is 0, the edge of its range, so it is taken about 0.05 with a wide step: its effect
 # over a 10 % step is under one run's scatter
 PARAMETERS = {"re": (40.0, 0.1), "shift_coefficient": (0.2, 0.1), "alpha": (0.05, 0.5)}
-CHANNEL = {"re": 40.0, "resolution": 8, "t_end": 40.0, "average_window": 10.0, "snapshots": 0}
+# the stored record's shift is Xu's (docs/validation/gradients.md)
+CHANNEL = {
+    "shifting_model": "xu",
+    "re": 40.0,
+    "resolution": 8,
+    "t_end": 40.0,
+    "average_window": 10.0,
+    "snapshots": 0,
+}
 # a steady wake hardly decorrelates under 1e-3 dx displacements; 0.1 dx samples the scatter
 PERTURBATION = 0.1
 

@@ -10,8 +10,8 @@ Each entry is the full parameter set that ``jaxsph run cylinder --set ...`` gets
         # experiments/results/headline_runs/, with checkpoints: --resume continues a row);
         # after each row stores its summary.json, the command line and the machine as
         # docs/figures/headline/dx{res}_re{re}.json (dx{res}_re{re}_pseudo.json with
-        # --no-slip pseudo: the same row with pseudo no-slip walls) and rewrites the CSV and
-        # the figure
+        # --no-slip pseudo: the same row with pseudo no-slip walls; a record whose shift is
+        # not the scene's default ends in _xu or _fickian) and rewrites the CSV and the figure
     python experiments/validation/headline.py table
         # from docs/figures/headline/*.json only: docs/figures/cylinder_validation.csv,
         # docs/figures/cylinder_validation.png and the markdown tables of cylinder.md
@@ -102,9 +102,13 @@ QUICK = {
 
 
 def record_name(params: dict) -> str:
-    """The stored record's (and the run folder's) name: ``dx10_re40``, ``dx10_re40_pseudo``."""
+    """The stored record's (and the run folder's) name: ``dx10_re40``, ``dx10_re40_pseudo``,
+    ``dx10_re40_xu`` (a shift other than the default)."""
     name = f"dx{params['resolution']}_re{params['re']:g}"
-    return name if params.get("no_slip", "proper") == "proper" else f"{name}_{params['no_slip']}"
+    if params.get("no_slip", "proper") != "proper":
+        name += f"_{params['no_slip']}"
+    shift = params.get("shifting_model", default_shift())
+    return name if shift == default_shift() else f"{name}_{shift}"
 
 
 def command(params: dict, out_dir: pathlib.Path | str, checkpoint_every: int) -> str:
@@ -196,6 +200,7 @@ def band_difference_pct(value: float, low: float, high: float) -> float:
 
 # ---- the table ----------------------------------------------------------------------------
 
+SHIFT_NAMES = {"xu": "Xu's", "fickian": "Fickian"}
 # the summary metrics the CSV carries, rounded (``headline_row``)
 METRICS = (
     "wake_length_over_d",
@@ -211,6 +216,7 @@ COLUMNS = [
     "re",
     "resolution",
     "no_slip",
+    "shifting_model",
     *CHANNEL,
     "quantity",
     "value",
@@ -231,6 +237,11 @@ COLUMNS = [
     "command",
     "machine",
 ]
+
+
+def default_shift() -> str:
+    """The cylinder scene's default ``shifting_model``: rows run with another name it."""
+    return jaxsph.scenes.get("cylinder").defaults["shifting_model"]
 
 
 def _num(value, digits: int = 6):
@@ -263,7 +274,15 @@ def headline_row(record: dict) -> dict:
     t_end = float(record["t_end"])
     start = max(0.0, t_end - float(params["average_window"]))
     commit = record.get("commit")
+    shift = params.get("shifting_model", default_shift())
+    shown_command = record.get("command", "")
+    if shown_command and "shifting_model=" not in shown_command and shift != default_shift():
+        # run under another default: the command that reproduces the row now says which shift
+        shown_command = shown_command.replace(
+            " --checkpoint-every", f" --set shifting_model={shift} --checkpoint-every", 1
+        )
     row.update(
+        shifting_model=shift,
         quantity=quantity,
         value=_num(value),
         reference=reference,
@@ -274,7 +293,7 @@ def headline_row(record: dict) -> dict:
         commit=commit[:7] if commit else "",
         commit_dirty=record.get("commit_dirty"),
         precision=params.get("precision"),
-        command=record.get("command", ""),
+        command=shown_command,
         machine=machine_text(record["machine"]) if "machine" in record else "",
     )
     for key in ("re", *CHANNEL):  # 20, not 20.0
@@ -317,13 +336,23 @@ def markdown(rows: list[dict]) -> str:
     """cylinder.md's tables, one per resolution (finest first) and no-slip model (proper
     first), each with the commits and machine its rows ran on."""
     out = []
-    variants = sorted({(r["resolution"], r["no_slip"]) for r in rows}, key=lambda v: (-v[0], v[1]))
-    for resolution, no_slip in variants:
+    default = default_shift()
+    variants = sorted(
+        {(r["resolution"], r["no_slip"], r["shifting_model"]) for r in rows},
+        key=lambda v: (-v[0], v[1], v[2] != default, v[2]),
+    )
+    for resolution, no_slip, shift in variants:
         sel = sorted(
-            (r for r in rows if (r["resolution"], r["no_slip"]) == (resolution, no_slip)),
+            (
+                r
+                for r in rows
+                if (r["resolution"], r["no_slip"], r["shifting_model"])
+                == (resolution, no_slip, shift)
+            ),
             key=lambda r: r["re"],
         )
         title = f"D/dx {resolution}" + ("" if no_slip == "proper" else f", {no_slip} no-slip")
+        title += f", {SHIFT_NAMES.get(shift, shift)} shift"
         out += [
             f"Results at {title}:",
             "",
@@ -347,11 +376,13 @@ def markdown(rows: list[dict]) -> str:
 def against_proper(rows: list[dict]) -> list[str]:
     """cylinder.md's table of the pseudo no-slip rows against the proper rows of the same
     resolution and Re: relative differences in % (empty without such pairs)."""
-    proper = {(r["resolution"], r["re"]): r for r in rows if r["no_slip"] == "proper"}
+    proper = {
+        (r["resolution"], r["re"], r["shifting_model"]): r for r in rows if r["no_slip"] == "proper"
+    }
     pairs = [
-        (r, proper[r["resolution"], r["re"]])
+        (r, proper[r["resolution"], r["re"], r["shifting_model"]])
         for r in sorted(rows, key=lambda r: (-r["resolution"], r["re"]))
-        if r["no_slip"] == "pseudo" and (r["resolution"], r["re"]) in proper
+        if r["no_slip"] == "pseudo" and (r["resolution"], r["re"], r["shifting_model"]) in proper
     ]
     if not pairs:
         return []
@@ -360,9 +391,9 @@ def against_proper(rows: list[dict]) -> list[str]:
         return "-" if a[key] is None or not b[key] else f"{100.0 * (a[key] / b[key] - 1):+.1f} %"
 
     out = [
-        "Pseudo no-slip against proper no-slip, relative differences:",
+        "Pseudo no-slip against proper no-slip with the same shift, relative differences:",
         "",
-        "| Re, D/dx | L/D or St | Cd | pressure drag | viscous drag |",
+        "| Re, D/dx, shift | L/D or St | Cd | pressure drag | viscous drag |",
         "|---|---|---|---|---|",
     ]
     for pseudo, ref in pairs:
@@ -371,9 +402,9 @@ def against_proper(rows: list[dict]) -> list[str]:
             change(pseudo, ref, k) for k in (key, "cd_mean", "cd_pressure_mean", "cd_viscous_mean")
         ]
         out.append(
-            f"| {pseudo['re']:g}, {pseudo['resolution']} | {pseudo['quantity']} {cells[0]} | "
-            + " | ".join(cells[1:])
-            + " |"
+            f"| {pseudo['re']:g}, {pseudo['resolution']}, "
+            f"{SHIFT_NAMES.get(pseudo['shifting_model'], pseudo['shifting_model'])} | "
+            f"{pseudo['quantity']} {cells[0]} | " + " | ".join(cells[1:]) + " |"
         )
     return [*out, ""]
 

@@ -187,7 +187,7 @@ def numerics_parameters(
         Parameter(
             "alpha", 0.0, "density-relaxation coefficient of the PPE (seed Eq. 1)", float, 0.0, 1.0
         ),
-        Parameter("shifting", shifting, "Xu et al. 2009 particle shifting", bool),
+        Parameter("shifting", shifting, "particle shifting (the law: shifting_model)", bool),
         Parameter("shift_coefficient", 0.2, "shifting coefficient C", float, 0.0, 1.0),
         Parameter(
             "shifting_model",
