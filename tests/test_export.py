@@ -2,14 +2,12 @@
 
 import csv
 import json
-import warnings
 
 import h5py
 import numpy as np
 import pytest
 
 from jaxsph import cli, export, io, scenes
-from jaxsph.diagnostics import MeasurementWarning
 from jaxsph.driver import simulate
 from jaxsph.state import Kind
 
@@ -30,11 +28,7 @@ CHANNEL = {
 @pytest.fixture(scope="module")
 def channel(tmp_path_factory):
     out = tmp_path_factory.mktemp("channel")
-    with warnings.catch_warnings():
-        # this coarse channel, started in 0.2 D/U, over-shoots its shifts (about 40 % capped):
-        # true, and the run's warning says so, but these tests are about its files
-        warnings.filterwarnings("ignore", ".*the particle shift hit its cap", MeasurementWarning)
-        result = simulate(scenes.build("cylinder", CHANNEL), out_dir=out)
+    result = simulate(scenes.build("cylinder", CHANNEL), out_dir=out)
     return out, result
 
 

@@ -45,11 +45,10 @@ def test_lid_driven_cavity_re100_nx50():
 
 def test_cylinder_steady_wake_converges_in_dt_with_the_residual_feedback():
     """With the divergence a projection leaves fed back over tau = residual_cfl h / U and the
-    Fickian shift (never capped), halving dt from the default cfl moves the D/dx 8, Re 40
-    wake by 0.8 % and its drag by 0.01 % (docs/validation/cylinder.md, "Feeding back what
-    the projection leaves"); the classic step (residual_cfl 0) shortens it by 3-4 %."""
+    default Fickian shift (never capped), halving dt from the default cfl moves the D/dx 8,
+    Re 40 wake by 0.8 % and its drag by 0.01 % (docs/validation/cylinder.md, "Feeding back
+    what the projection leaves"); the classic step (residual_cfl 0) shortens it by 3-4 %."""
     values = {"resolution": 8, "re": 40, "t_end": 40.0, "average_window": 10.0}
-    values["shifting_model"] = "fickian"
     runs = {
         (cfl, tau): jaxsph.run("cylinder", **values, cfl=cfl, residual_cfl=tau).summary["metrics"]
         for cfl, tau in ((0.25, 0.25), (0.125, 0.25), (0.125, 0.0))
