@@ -23,7 +23,8 @@ def cylinder_validation(rows: list[dict], out: pathlib.Path) -> None:
     """Two panels: L/D vs Re (seed Fig. 3) and St vs Re (seed Fig. 4), with reference data.
 
     ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal, and
-    the channel's upstream, downstream and width when known: one line per variant). The
+    the channel's upstream, downstream and width and the ``shifting_model`` when known: one
+    line per variant). The
     references are the package's ``wake_length.csv`` (measured and computed L/D) and the
     Williamson (1988) fit of ``strouhal_williamson.csv``, over the Re range it tabulates.
     """
@@ -46,21 +47,24 @@ def cylinder_validation(rows: list[dict], out: pathlib.Path) -> None:
 
     def variant(r):
         channel = tuple(r.get(k) for k in CHANNEL)
-        return r["resolution"], r["no_slip"], channel
+        return r["resolution"], r["no_slip"], channel, r.get("shifting_model") or None
 
-    # colour: resolution; line: no-slip model; marker: channel (so the variants read apart)
+    # colour: resolution; line: no-slip model; marker: channel and shift law (so the variants
+    # read apart)
     resolutions = sorted({r["resolution"] for r in rows})
-    channels = sorted({variant(r)[2] for r in rows}, key=str)
+    markers = sorted({variant(r)[2:] for r in rows}, key=str)
     for key in sorted(set(map(variant, rows)), key=str):
-        resolution, no_slip, (up, down, width) = key
+        resolution, no_slip, (up, down, width), shift = key
         sel = sorted((r for r in rows if variant(r) == key), key=lambda r: r["re"])
         label = f"D/dx={resolution}, {no_slip}"
         if width is not None:
             label += f", {up:g}+{down:g} x {width:g} D"
+        if shift is not None:
+            label += f", {shift} shift"
         style = {
             "color": f"C{resolutions.index(resolution)}",
             "linestyle": "--" if no_slip == "pseudo" else "-",
-            "marker": "osD^v"[channels.index(key[2]) % 5],
+            "marker": "osD^v"[markers.index(key[2:]) % 5],
             "mfc": "none" if no_slip == "pseudo" else None,
             "label": label,
         }
