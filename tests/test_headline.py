@@ -15,8 +15,9 @@ headline = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(headline)
 
 # L/D at Re 20 and 40 may lie this far (relative) outside the band of wake_length.csv: D/dx 10
-# reads the bubbles long, Re 20 1.6 % and Re 40 6.2 % past the band's upper edge
-# (docs/validation/cylinder.md, "Results at D/dx 10"), and single runs scatter by 1-2 %
+# reads the bubbles long, Re 20 3.9 % and Re 40 8.6 % past the band's upper edge with the
+# default Fickian shift (docs/validation/cylinder.md, "Results at D/dx 10"); the rows are
+# deterministic on one machine, and round-off elsewhere moves a steady wake by under 1 %
 LD_TOLERANCE = 0.10
 ST_TOLERANCE = 0.03  # St at Re 100 against Williamson's fit, relative
 FLUID_TOLERANCE = 0.01  # the fluid count's lowest and highest, relative to the initial count
@@ -163,22 +164,49 @@ def test_a_row_run_with_another_shift_is_stored_tabled_and_commanded_apart(tmp_p
 
 def test_run_no_slip_pseudo_runs_the_proper_rows_with_pseudo_walls():
     parser = argparse.ArgumentParser()
-    args = argparse.Namespace(resolution=10, re=[20.0, 100.0], no_slip="pseudo", quick=False)
+    args = argparse.Namespace(
+        resolution=10, re=[20.0, 100.0], no_slip="pseudo", quick=False, set=[]
+    )
     rows = headline.selected(parser, args)
     for row, re in zip(rows, (20.0, 100.0), strict=True):
         assert row == {**headline.ROWS[10, re], "no_slip": "pseudo"}
     assert [headline.record_name(r) for r in rows] == ["dx10_re20_pseudo", "dx10_re100_pseudo"]
 
 
+def test_run_set_applies_typed_values_to_every_row_and_names_their_records():
+    parser = argparse.ArgumentParser()
+    args = argparse.Namespace(
+        resolution=10,
+        re=[20.0, 100.0],
+        no_slip="pseudo",
+        quick=False,
+        set=["shifting_model=xu", "cfl=0.125"],
+    )
+    rows = headline.selected(parser, args)
+    assert [r["shifting_model"] for r in rows] == ["xu", "xu"]
+    assert [r["cfl"] for r in rows] == [0.125, 0.125]  # a float, as the scene types it
+    assert [headline.record_name(r) for r in rows] == [
+        "dx10_re20_pseudo_xu_cfl0.125",
+        "dx10_re100_pseudo_xu_cfl0.125",
+    ]
+    assert "--set shifting_model=xu --set cfl=0.125 " in headline.command(rows[0], "d", 250)
+
+
 @pytest.mark.parametrize(
     "argv",
-    [["run", "--resolution", "7"], ["run", "--resolution", "10", "--re", "20", "55"]],
+    [
+        ["run", "--resolution", "7"],
+        ["run", "--resolution", "10", "--re", "20", "55"],
+        ["run", "--resolution", "10", "--set", "shifting_model=foo"],
+        ["run", "--resolution", "10", "--set", "cfl"],
+    ],
 )
 def test_run_refuses_a_row_that_is_not_in_the_table_before_running(argv, tmp_path, capsys):
     with pytest.raises(SystemExit) as stopped:
         headline.main([*argv, "--store", str(tmp_path), "--runs", str(tmp_path)])
     assert stopped.value.code == 2
-    assert ("--resolution" if "7" in argv else "--re") in capsys.readouterr().err
+    named = "--resolution" if "7" in argv else "--set" if "--set" in argv else "--re"
+    assert named in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
 
 

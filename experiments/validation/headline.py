@@ -15,6 +15,10 @@ Each entry is the full parameter set that ``jaxsph run cylinder --set ...`` gets
     python experiments/validation/headline.py table
         # from docs/figures/headline/*.json only: docs/figures/cylinder_validation.csv,
         # docs/figures/cylinder_validation.png and the markdown tables of cylinder.md
+    python experiments/validation/headline.py run --resolution 10 --no-slip pseudo \
+        --set shifting_model=xu
+        # --set NAME=VALUE: a parameter for every row (the record of a non-default shift
+        # ends in _xu or _fickian)
     python experiments/validation/headline.py run --quick --store /tmp/hl --re 20 100
     python experiments/validation/headline.py table --store /tmp/hl --csv /tmp/hl.csv \
         --figure /tmp/hl.png
@@ -42,6 +46,7 @@ import jax
 
 import jaxsph
 from jaxsph import plotting
+from jaxsph.cli import parse_assignments
 from jaxsph.plotting import CHANNEL
 
 HERE = pathlib.Path(__file__).resolve().parent
@@ -103,12 +108,20 @@ QUICK = {
 
 def record_name(params: dict) -> str:
     """The stored record's (and the run folder's) name: ``dx10_re40``, ``dx10_re40_pseudo``,
-    ``dx10_re40_xu`` (a shift other than the default)."""
+    ``dx10_re40_xu`` (a shift other than the default), ``dx10_re40_cfl0.125`` (another
+    ``--set`` value)."""
     name = f"dx{params['resolution']}_re{params['re']:g}"
     if params.get("no_slip", "proper") != "proper":
         name += f"_{params['no_slip']}"
     shift = params.get("shifting_model", default_shift())
-    return name if shift == default_shift() else f"{name}_{shift}"
+    if shift != default_shift():
+        name += f"_{shift}"
+    known = {key for row in ROWS.values() for key in row} | {*QUICK, "no_slip", "shifting_model"}
+    defaults = jaxsph.scenes.get("cylinder").defaults
+    for key, value in params.items():  # any other --set value, so that no record overwrites
+        if key not in known and key in defaults and value != defaults[key]:
+            name += f"_{key}{value:g}" if isinstance(value, (int, float)) else f"_{key}{value}"
+    return name
 
 
 def command(params: dict, out_dir: pathlib.Path | str, checkpoint_every: int) -> str:
@@ -449,6 +462,14 @@ def selected(parser: argparse.ArgumentParser, args) -> list[dict]:
     rows = [ROWS[args.resolution, re] for re in wanted]
     if args.no_slip != "proper":
         rows = [{**params, "no_slip": args.no_slip} for params in rows]
+    if args.set:
+        spec = jaxsph.scenes.get("cylinder")
+        try:  # refused before anything compiles; the values typed as the scene types them
+            extra = parse_assignments(args.set)
+            typed = [spec.resolve({**params, **extra}) for params in rows]
+        except jaxsph.ParameterError as err:
+            parser.error(f"--set: {err}")
+        rows = [{**p, **{k: t[k] for k in extra}} for p, t in zip(rows, typed, strict=True)]
     return [{**params, **QUICK} for params in rows] if args.quick else rows
 
 
@@ -469,6 +490,13 @@ def main(argv: list[str] | None = None) -> None:
     run.add_argument("--resume", action="store_true", help="continue each row's checkpoint")
     run.add_argument("--checkpoint-every", type=int, default=CHECKPOINT_EVERY, metavar="STEPS")
     run.add_argument("--quick", action="store_true", help="D/dx 5, 3 D + 6 D x 6 D, t_end 4")
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a scene parameter for every row (a non-default shift names the record: _xu)",
+    )
     show = commands.add_parser("table", help="CSV, figure and markdown from stored rows")
     for sub in (run, show):
         sub.add_argument("--store", type=pathlib.Path, default=STORE, help="stored rows")
