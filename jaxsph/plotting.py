@@ -24,9 +24,9 @@ def cylinder_validation(rows: list[dict], out: pathlib.Path) -> None:
 
     ``rows`` are cylinder runs (re, resolution, no_slip, wake_length_over_d, strouhal, and
     the channel's upstream, downstream and width and the ``shifting_model`` when known: one
-    line per variant). The
-    references are the package's ``wake_length.csv`` (measured and computed L/D) and the
-    Williamson (1988) fit of ``strouhal_williamson.csv``, over the Re range it tabulates.
+    line per variant). The references are the package's ``wake_length.csv`` (measured and
+    computed L/D) and the Williamson (1988) fit of ``strouhal_williamson.csv``, over the Re
+    range it tabulates.
     """
     import matplotlib
 

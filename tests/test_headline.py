@@ -109,21 +109,29 @@ def test_table_compares_with_the_band_and_williamson_and_draws_the_figure(tmp_pa
     assert "-1.00 / +0.40 %" in printed
 
 
-def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys):
+def _stored_and_tabled(tmp_path, records):
+    """Store ``records`` under their ``record_name`` and run ``headline.py table`` on them:
+    the stored file names and the CSV's rows."""
     store = tmp_path / "store"
     store.mkdir()
-    for no_slip, wake in (("proper", 0.96), ("pseudo", 0.77)):
-        record = _record(20.0, 10, wake=wake, no_slip=no_slip)
-        name = headline.record_name(record["params"])
-        (store / f"{name}.json").write_text(json.dumps(record))
-    assert sorted(p.name for p in store.iterdir()) == ["dx10_re20.json", "dx10_re20_pseudo.json"]
+    for record in records:
+        (store / f"{headline.record_name(record['params'])}.json").write_text(json.dumps(record))
     out_csv = tmp_path / "table.csv"
     headline.main(
         ["table", "--store", str(store), "--csv", str(out_csv), "--figure", str(tmp_path / "f.png")]
     )
-
     with out_csv.open() as f:
-        rows = {r["no_slip"]: r for r in csv.DictReader(f)}
+        return sorted(p.name for p in store.iterdir()), list(csv.DictReader(f))
+
+
+def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys):
+    records = [
+        _record(20.0, 10, wake=wake, no_slip=no_slip)
+        for no_slip, wake in (("proper", 0.96), ("pseudo", 0.77))
+    ]
+    names, table = _stored_and_tabled(tmp_path, records)
+    assert names == ["dx10_re20.json", "dx10_re20_pseudo.json"]
+    rows = {r["no_slip"]: r for r in table}
     assert float(rows["proper"]["reference_difference_pct"]) == pytest.approx(2.13, abs=0.01)
     assert float(rows["pseudo"]["reference_difference_pct"]) == pytest.approx(-15.38, abs=0.01)
     printed = capsys.readouterr().out
@@ -139,20 +147,15 @@ def test_pseudo_no_slip_rows_are_stored_apart_and_tabled_apart(tmp_path, capsys)
 def test_a_row_run_with_another_shift_is_stored_tabled_and_commanded_apart(tmp_path, capsys):
     """A record whose shift is not the scene's default keeps its own name and table, is not
     paired with the default's rows, and its command line names the shift that reproduces it."""
-    store = tmp_path / "store"
-    store.mkdir()
+    records = []
     for shift, wake in (("fickian", 2.40), ("xu", 2.30)):
         record = _record(40.0, 10, wake=wake)
         record["params"]["shifting_model"] = shift
         record["command"] = "jaxsph run cylinder --set re=40 --checkpoint-every 250 --out d"
-        (store / f"{headline.record_name(record['params'])}.json").write_text(json.dumps(record))
-    assert sorted(p.name for p in store.iterdir()) == ["dx10_re40.json", "dx10_re40_xu.json"]
-    out_csv = tmp_path / "table.csv"
-    headline.main(
-        ["table", "--store", str(store), "--csv", str(out_csv), "--figure", str(tmp_path / "f.png")]
-    )
-    with out_csv.open() as f:
-        rows = {r["shifting_model"]: r for r in csv.DictReader(f)}
+        records.append(record)
+    names, table = _stored_and_tabled(tmp_path, records)
+    assert names == ["dx10_re40.json", "dx10_re40_xu.json"]
+    rows = {r["shifting_model"]: r for r in table}
     assert "shifting_model=" not in rows["fickian"]["command"]
     assert "--set shifting_model=xu --checkpoint-every" in rows["xu"]["command"]
     printed = capsys.readouterr().out
