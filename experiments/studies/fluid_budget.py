@@ -22,6 +22,7 @@ import itertools
 import json
 import pathlib
 import subprocess
+import sys
 import time
 import warnings
 
@@ -62,6 +63,7 @@ def budget_row(overrides: dict) -> dict:
         **{k: overrides[k] for k in ("resolution", "inflow_profile", "sides", "re")},
         "alpha": result.summary["params"]["alpha"],
         "budget_relaxation": result.summary["params"]["budget_relaxation"],
+        "shifting_model": result.summary["params"]["shifting_model"],
         "status": result.summary["status"][:60],
         "n0": n0,
         "min_pct": percent(count.min()),
@@ -145,7 +147,9 @@ def main() -> None:
     ).stdout.strip()
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"commit": commit, "base": base, "rows": rows}, indent=1))
+    command = "python experiments/studies/fluid_budget.py " + " ".join(sys.argv[1:])
+    record = {"commit": commit, "command": command.strip(), "base": base, "rows": rows}
+    out.write_text(json.dumps(record, indent=1))
     print(f"wrote {out}")
 
 
