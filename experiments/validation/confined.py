@@ -119,9 +119,10 @@ def window_peaks(run_dir: pathlib.Path, summary: dict) -> dict:
 def run(
     resolution: int, re: float, runs: pathlib.Path, store: pathlib.Path, extra: dict | None = None
 ) -> dict:
-    """Run one row, store its record (``headline.run_row``) with the window's peaks."""
-    record = headline.run_row(row_params(resolution, re, extra), runs=runs, store=store)
+    """Run one row, store its record (``headline.run_row``) with the window's peaks as
+    ``store/dx{res}_re{re}.json``."""
     name = f"dx{resolution}_re{re:g}"
+    record = headline.run_row(row_params(resolution, re, extra), runs=runs, store=store, name=name)
     record["peaks"] = window_peaks(runs / name, record)
     (store / f"{name}.json").write_text(json.dumps(record, indent=1) + "\n")
     return record

@@ -154,12 +154,13 @@ def run_row(
     store: pathlib.Path,
     resume: bool = False,
     checkpoint_every: int = CHECKPOINT_EVERY,
+    name: str | None = None,
 ) -> dict:
-    """Run one row into ``runs/dx{res}_re{re}`` (resuming from its newest checkpoint with
-    ``resume``) and store its summary.json with the command line and the machine as
-    ``store/dx{res}_re{re}.json`` (with ``resumed_from_step`` when it went on from a
-    checkpoint). Returns that record."""
-    name = record_name(params)
+    """Run one row into ``runs/NAME`` (resuming from its newest checkpoint with ``resume``)
+    and store its summary.json with the command line and the machine as ``store/NAME.json``
+    (with ``resumed_from_step`` when it went on from a checkpoint); NAME is ``name`` or
+    ``record_name(params)``. Returns that record."""
+    name = name or record_name(params)
     out = runs / name
     shown = os.path.relpath(out, ROOT) if out.resolve().is_relative_to(ROOT) else out
     result = jaxsph.run(

@@ -1,0 +1,28 @@
+"""The confined benchmark's script (experiments/validation/confined.py): a row's run folder,
+its stored record and the table agree on one name."""
+
+import importlib.util
+import pathlib
+
+import pytest
+
+SCRIPT = pathlib.Path(__file__).parents[1] / "experiments" / "validation" / "confined.py"
+_spec = importlib.util.spec_from_file_location("confined", SCRIPT)
+confined = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(confined)
+
+# the benchmark's channel cut short: 3 D behind the body, 2 D/U
+SHORT = {"downstream": 3.0, "t_end": 2.0, "average_window": 1.0, "ramp_time": 0.5}
+
+
+@pytest.mark.integration
+def test_a_row_stores_one_record_with_its_peaks_under_the_tables_name(tmp_path):
+    record = confined.run(5, 20.0, tmp_path / "runs", tmp_path / "store", extra=SHORT)
+    stored = sorted(p.name for p in (tmp_path / "store").glob("*.json"))
+    assert stored == ["dx5_re20.json"]
+    assert (tmp_path / "runs" / "dx5_re20" / "history.h5").is_file()
+    assert record["params"]["sides"] == "no_slip"
+    assert record["params"]["inflow_profile"] == "parabolic"
+    assert set(record["peaks"]) >= {"recirculation_over_d", "periods", "cd_max", "cl_max"}
+    table = confined.markdown(tmp_path / "store")
+    assert "| D/dx 5 |" in table and "5.57-5.59" in table
