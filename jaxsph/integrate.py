@@ -195,7 +195,15 @@ def shift_particles(
     speed = jnp.where(speed2 > 0, jnp.sqrt(jnp.where(speed2 > 0, speed2, 1.0)), 0.0)
     if config.shifting_model == "fickian":
         shift, capped = shifting.fickian_displacement(
-            pairs, fluid, speed, params.dt, params.shift_coefficient, config.h, config.dx
+            pairs,
+            fluid,
+            speed,
+            params.dt,
+            params.shift_coefficient,
+            config.h,
+            config.dx,
+            clumping=config.shifting_clumping,
+            w_spacing=config.kernel.w(config.dx, config.h),
         )
     else:
         shift, capped = shifting.shifting_displacement(

@@ -87,19 +87,27 @@ def fickian_displacement(
     coefficient: Float[Array, ""],
     h: float,
     dx: float,
+    *,
+    clumping: float = 0.0,
+    w_spacing: float | Float[Array, ""] = 1.0,
 ) -> tuple[Float[Array, "n 2"], Bool[Array, " n"]]:
     """Fickian shifting (Lind et al. 2012) with the diffusion coefficient of Skillen et al.
     (2013), D = A h U_max dt:
 
-        dr_i = -A h U_max dt grad C_i,    grad C_i = dx^2 sum_j grad W_ij,    A = FICKIAN_A_PER_C C,
+        dr_i = -A h U_max dt grad C_i,    grad C_i = dx^2 sum_j (1 + R (W_ij / W(dx))^4) grad W_ij,
 
-    for fluid particles, capped as Xu's (returns the shift and which fluid shifts were cut).
-    The displacement is as smooth as grad W (C1 for Wendland C2 at the support's edge), so a
-    run is differentiable in its parameters where no shift is capped; grad W vanishes as
+    A = FICKIAN_A_PER_C C, for fluid particles, capped as Xu's (returns the shift and which
+    fluid shifts were cut). R = ``clumping`` is Lind et al.'s anti-clumping term (their R 0.2,
+    n 4; ``w_spacing`` = W(dx)): it strengthens the push between pairs closer than dx. The
+    displacement is as smooth as grad W (C1 for Wendland C2 at the support's edge), so a run is
+    differentiable in its parameters where no shift is capped; with R = 0, grad W vanishes as
     r -> 0, so unlike Xu's (rbar/r)^2 it does not push hardest on the closest pairs
     (docs/validation/cylinder.md, "A shift that does not over-shoot").
     """
-    grad_c = dx * dx * jnp.sum(pairs.dw_over_r[..., None] * pairs.r_ij, axis=1)
+    weight = pairs.dw_over_r
+    if clumping:
+        weight = weight * (1.0 + clumping * (pairs.w / w_spacing) ** 4)
+    grad_c = dx * dx * jnp.sum(weight[..., None] * pairs.r_ij, axis=1)
     shift = -FICKIAN_A_PER_C * coefficient * h * speed_scale * dt * grad_c
     return capped_shift(shift, fluid, dx)
 

@@ -122,6 +122,8 @@ class Config:
         shifting_model: "xu" (Xu et al. 2009, ``shifting.shifting_displacement``) or
             "fickian" (Lind et al. 2012 with Skillen et al.'s 2013 coefficient,
             ``shifting.fickian_displacement``).
+        shifting_clumping: R of the Fickian shift's anti-clumping term (Lind et al. 2012,
+            ``shifting.fickian_displacement``; 0: none).
         shifting_taper: taper the shifting pair weights smoothly to zero at the support, so
             the shift is continuous in the positions (for gradients over long horizons).
         shifting_order: order of the Taylor transfer of the velocity to the shifted
@@ -183,6 +185,7 @@ class Config:
     wall_velocity_model: str = "proper"
     shifting: bool = False
     shifting_model: str = "xu"
+    shifting_clumping: float = 0.0
     shifting_taper: bool = False
     shifting_order: int = 1
     viscous_order: int = 1
@@ -264,6 +267,18 @@ class Config:
             "shifting_taper",
             "false with shifting_model=fickian (the Fickian shift is smooth already)",
             self.shifting_taper,
+        )
+        _check(
+            0.0 <= self.shifting_clumping <= 1.0,
+            "shifting_clumping",
+            "in [0, 1]",
+            self.shifting_clumping,
+        )
+        _check(
+            self.shifting_clumping == 0.0 or self.shifting_model == "fickian",
+            "shifting_clumping",
+            "0 unless shifting_model=fickian (the term is the Fickian shift's)",
+            self.shifting_clumping,
         )
         _check(self.shifting_order in (1, 2), "shifting_order", "1 or 2", self.shifting_order)
         _check(self.viscous_order in (1, 2), "viscous_order", "1 or 2", self.viscous_order)

@@ -375,6 +375,45 @@ def test_fickian_shift_pushes_a_displaced_particle_back():
     assert norms[i] == norms.max() and not bool(jnp.any(capped))
 
 
+def test_fickian_anti_clumping_term_pushes_a_close_pair_harder():
+    """Lind et al.'s (2012) term 1 + R (W_ij / W(dx))^4 weights the pairs closer than dx
+    up: a particle moved 0.2 dx towards a neighbour is pushed back harder, in the same
+    direction; on the undisturbed lattice the shift stays zero."""
+    dx = 1.0 / NX
+    config = Config(
+        capacity=NX * NX, dx=dx, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(True, True)
+    )
+    lattice_x = lattice(NX, NX, dx)
+    x = lattice_x.copy()
+    i = NX * NX // 2 + NX // 2
+    x[i, 0] += 0.2 * dx
+    fluid = jnp.ones(NX * NX, bool)
+    args = (jnp.asarray(1.0), jnp.asarray(0.25 * config.h), jnp.asarray(0.2), config.h, dx)
+    w_dx = float(config.kernel.w(dx, config.h))
+    shifts = {}
+    for name, points in (("disturbed", x), ("lattice", lattice_x)):
+        _, pairs, _ = geometry(config, jnp.asarray(points), jnp.ones(NX * NX))
+        for r in (0.0, 0.05):
+            shift, capped = shifting.fickian_displacement(
+                pairs, fluid, *args, clumping=r, w_spacing=w_dx
+            )
+            assert not bool(jnp.any(capped))
+            shifts[name, r] = np.asarray(shift)
+    plain, clumped = shifts["disturbed", 0.0][i], shifts["disturbed", 0.05][i]
+    print(f"push back: plain {plain[0] / dx:.4f} dx, R 0.05 {clumped[0] / dx:.4f} dx")
+    assert clumped[0] < 1.2 * plain[0] < 0 and abs(clumped[1]) < 1e-12 * dx
+    assert np.max(np.abs(shifts["lattice", 0.05])) < 1e-12 * dx
+
+
+def test_anti_clumping_term_is_refused_with_xu_shift_or_out_of_range():
+    base = dict(capacity=16, dx=0.25, lower=(0.0, 0.0), upper=(1.0, 1.0), periodic=(False, False))
+    Config(**base, shifting_model="fickian", shifting_clumping=0.2)  # accepted
+    with pytest.raises(ValueError, match="shifting_clumping.*fickian"):
+        Config(**base, shifting_model="xu", shifting_clumping=0.2)
+    with pytest.raises(ValueError, match="shifting_clumping.*0, 1"):
+        Config(**base, shifting_model="fickian", shifting_clumping=1.5)
+
+
 def test_shepard_average_about_the_gradient_keeps_linear_fields_on_one_sided_supports(jittered):
     """The incremental projection's filter of the old pressure: averaged about the corrected
     linear expansion it is exact for a linear field even where only half the support is

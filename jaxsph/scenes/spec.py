@@ -197,6 +197,14 @@ def numerics_parameters(
             choices=SHIFTING_MODELS,
         ),
         Parameter(
+            "shifting_clumping",
+            0.0,
+            "R of the Fickian shift's anti-clumping term (Lind et al. 2012; 0 = none)",
+            float,
+            0.0,
+            1.0,
+        ),
+        Parameter(
             "shifting_taper",
             False,
             "taper shifting weights to 0 at the support (continuous, for gradients)",
@@ -563,6 +571,7 @@ def make_config(
         wall_velocity_model=values.get("no_slip", "proper"),
         shifting=values["shifting"],
         shifting_model=values["shifting_model"],
+        shifting_clumping=values["shifting_clumping"],
         shifting_taper=values["shifting_taper"],
         shifting_order=values["shifting_order"],
         viscous_order=values["viscous_order"],
