@@ -77,25 +77,34 @@ def budget_row(overrides: dict) -> dict:
     }
 
 
-KEY = ("resolution", "inflow_profile", "sides", "re", "alpha", "budget_relaxation")  # a row's case
+# a row's case (records from before the Fickian shift was recorded ran with Xu's)
+KEY = (
+    "resolution",
+    "inflow_profile",
+    "sides",
+    "re",
+    "alpha",
+    "budget_relaxation",
+    "shifting_model",
+)
 
 
 def markdown(files: list[pathlib.Path]) -> str:
-    """One line per (inflow, sides, Re, alpha, budget_relaxation) with min / max / final and the
-    drift per D/dx."""
+    """One line per (inflow, sides, Re, alpha, budget_relaxation, shift) with min / max / final
+    and the drift per D/dx."""
     stored = [json.loads(pathlib.Path(f).read_text()) for f in files]
-    rows = [row for data in stored for row in data["rows"]]
+    rows = [{"shifting_model": "xu"} | row for data in stored for row in data["rows"]]
     resolutions = sorted({row["resolution"] for row in rows})
     cases = sorted(
         {tuple(r[k] for k in KEY[1:]) for r in rows},
-        key=lambda c: (c[3], c[4], c[0] != "uniform", c[1], c[2]),
+        key=lambda c: (c[5], c[3], c[4], c[0] != "uniform", c[1], c[2]),
     )
-    header = ["inflow", "sides", "Re", "alpha", "budget"]
+    header = ["inflow", "sides", "Re", "alpha", "budget", "shift"]
     for n in resolutions:
         header += [f"D/dx {n}: min / max / final", "drift"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for case in cases:
-        cells = [case[0], case[1].replace("_", "-"), *(f"{v:g}" for v in case[2:])]
+        cells = [case[0], case[1].replace("_", "-"), *(f"{v:g}" for v in case[2:5]), case[5]]
         for n in resolutions:
             match = [r for r in rows if tuple(r[k] for k in KEY) == (n, *case)]
             if not match:
