@@ -64,6 +64,7 @@ def budget_row(overrides: dict) -> dict:
         "alpha": result.summary["params"]["alpha"],
         "budget_relaxation": result.summary["params"]["budget_relaxation"],
         "shifting_model": result.summary["params"]["shifting_model"],
+        "shifting_clumping": result.summary["params"]["shifting_clumping"],
         "status": result.summary["status"][:60],
         "n0": n0,
         "min_pct": percent(count.min()),
@@ -77,23 +78,23 @@ def budget_row(overrides: dict) -> dict:
     }
 
 
-# a row's case (records from before the Fickian shift was recorded ran with Xu's)
-KEY = (
-    "resolution",
-    "inflow_profile",
-    "sides",
-    "re",
-    "alpha",
-    "budget_relaxation",
-    "shifting_model",
-)
+# a row's case
+KEY = ("resolution", "inflow_profile", "sides", "re", "alpha", "budget_relaxation", "shift")
+
+
+def shift_label(row: dict) -> str:
+    """The row's shift: ``xu``, ``fickian`` or ``fickian, R 0.05`` (the anti-clumping term);
+    records from before the shift was recorded ran with Xu's."""
+    model = row.get("shifting_model", "xu")
+    clumping = row.get("shifting_clumping", 0.0)
+    return f"{model}, R {clumping:g}" if clumping else model
 
 
 def markdown(files: list[pathlib.Path]) -> str:
     """One line per (inflow, sides, Re, alpha, budget_relaxation, shift) with min / max / final
     and the drift per D/dx."""
     stored = [json.loads(pathlib.Path(f).read_text()) for f in files]
-    rows = [{"shifting_model": "xu"} | row for data in stored for row in data["rows"]]
+    rows = [row | {"shift": shift_label(row)} for data in stored for row in data["rows"]]
     resolutions = sorted({row["resolution"] for row in rows})
     cases = sorted(
         {tuple(r[k] for k in KEY[1:]) for r in rows},
