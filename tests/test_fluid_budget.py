@@ -1,6 +1,9 @@
 """The cylinder channel's fluid-count check (``cylinder.fluid_budget``, ``fluid_tolerance``)."""
 
 import dataclasses
+import importlib.util
+import json
+import pathlib
 import warnings
 
 import numpy as np
@@ -126,3 +129,48 @@ def test_confined_channel_holds_its_fluid_count_with_the_budget_source():
     print(f"fluid count drift: none {drift['none']:+.4f}, default {drift['default']:+.4f}")
     assert drift["none"] < -0.04
     assert abs(drift["default"]) < 0.01
+
+
+def _study():
+    """experiments/studies/fluid_budget.py, imported by path."""
+    path = pathlib.Path(__file__).parents[1] / "experiments" / "studies" / "fluid_budget.py"
+    spec = importlib.util.spec_from_file_location("fluid_budget_study", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_budget_table_keeps_shifts_apart_and_shows_where_a_run_stopped(tmp_path):
+    """Rows of one case with another shift (or none recorded: Xu's) get their own lines; a
+    stopped run shows its stop time instead of a drift."""
+    row = {
+        "resolution": 5,
+        "inflow_profile": "uniform",
+        "sides": "no_slip",
+        "re": 200.0,
+        "alpha": 0.0,
+        "budget_relaxation": 0.1,
+        "min_pct": -1.0,
+        "max_pct": 2.0,
+        "final_pct": 0.1,
+        "drift_1du_pct": -0.5,
+    }
+    rows = [
+        row | {"status": "ok"},  # an older record: Xu's shift
+        row | {"status": "ok", "shifting_model": "fickian", "shifting_clumping": 0.05},
+        row
+        | {
+            "status": "run stopped at step 547 (t = 23.7002): a fluid particle lef",
+            "shifting_model": "fickian",
+            "shifting_clumping": 0.0,
+            "drift_1du_pct": None,
+        },
+    ]
+    files = []
+    for i, r in enumerate(rows):
+        files.append(tmp_path / f"{i}.json")
+        files[-1].write_text(json.dumps({"commit": f"c{i}", "rows": [r]}))
+    lines = _study().markdown(files).splitlines()
+    body = [line for line in lines if line.startswith("| uniform")]
+    assert [line.split(" | ")[5] for line in body] == ["fickian", "fickian, R 0.05", "xu"]
+    assert "stops at t = 23.7" in body[0] and "-0.50" in body[1] and "-0.50" in body[2]

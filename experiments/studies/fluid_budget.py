@@ -21,6 +21,7 @@ import argparse
 import itertools
 import json
 import pathlib
+import re as regex
 import subprocess
 import sys
 import time
@@ -114,7 +115,10 @@ def markdown(files: list[pathlib.Path]) -> str:
             r = match[0]
             cells.append(f"{r['min_pct']:+.2f} / {r['max_pct']:+.2f} / {r['final_pct']:+.2f}")
             cells.append("-" if r["drift_1du_pct"] is None else f"{r['drift_1du_pct']:+.2f}")
-            if not r["status"].startswith("ok"):
+            stop = regex.match(r"run stopped at step \d+ \(t = ([0-9.]+)\)", r["status"])
+            if stop:  # the drift is of the whole run, so there is none
+                cells[-1] = f"stops at t = {float(stop.group(1)):.3g}"
+            elif not r["status"].startswith("ok"):
                 cells[-1] += f" ({r['status']})"
         lines.append("| " + " | ".join(cells) + " |")
     commits = sorted({data["commit"] for data in stored})

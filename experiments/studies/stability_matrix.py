@@ -10,6 +10,8 @@ prints a Markdown table.
 
     python experiments/studies/stability_matrix.py            # all (~30 min on 2 cores)
     python experiments/studies/stability_matrix.py --only taylor-green
+    python experiments/studies/stability_matrix.py --table docs/figures/stability_taylor-green.csv
+        # the markdown table of docs/validation/reliability.md from stored CSVs
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import argparse
 import csv
 import math
 import pathlib
+import re as regex
 import time
 
 import jax
@@ -119,7 +122,11 @@ def _label(case: dict) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", choices=("taylor-green", "cylinder"))
+    parser.add_argument("--table", nargs="+", type=pathlib.Path, metavar="CSV")
     args = parser.parse_args()
+    if args.table:
+        print(markdown([row for path in args.table for row in csv.DictReader(path.open())]))
+        return
     plan = []
     if args.only in (None, "taylor-green"):
         plan += [("taylor-green", TGV, c) for c in tgv_cases()]
@@ -136,18 +143,46 @@ def main() -> None:
             writer = csv.DictWriter(f, fieldnames=keys)
             writer.writeheader()
             writer.writerows(rows)
-    print("\n| scene | case (vs base) | steps | status | max density error | max CG residual |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        ok = r["status"] == "ok"
-        steps = f"{r.get('steps', '-')}/{r.get('planned_steps', '-')}"
-        density = r.get("density_error_max", math.nan)
-        cg = r.get("cg_residual_max", math.nan)
-        print(
-            f"| {r['scene']} | {r['case'] or 'base'} | {steps} | "
-            f"{'ok' if ok else r['status']} | {density:.2g} | {cg:.2g} |"
-        )
+    print()
+    print(markdown(rows))
     print(f"wrote {path}")
+
+
+# the diagnoses of a stopped run's status, in the table's words
+DIAGNOSES = (
+    ("non-finite", "non-finite values"),
+    ("Poisson solve did not reach", "CG not converged"),
+    ("summation density", "density error"),
+    ("left the fluid region", "particle left the domain"),
+    ("neighbour", "neighbour overflow"),
+)
+
+
+def outcome(status: str) -> str:
+    """``ok``, or where the run stopped and the diagnoses of its status."""
+    if status == "ok" or not status.startswith("run stopped at step"):
+        return status
+    step, t = regex.match(r"run stopped at step (\d+) \(t = ([0-9.e+-]+)\)", status).groups()
+    found = "; ".join(label for key, label in DIAGNOSES if key in status)
+    return f"stopped at step {step} (t = {float(t):.3g}): {found or status}"
+
+
+def markdown(rows: list[dict]) -> str:
+    """One line per run: steps taken / planned, outcome, the largest density error and CG
+    residual."""
+    lines = [
+        "| scene | case (vs base) | steps | outcome | max density error | max CG residual |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        steps = f"{r.get('steps', '-')}/{r.get('planned_steps', '-')}"
+        density = float(r.get("density_error_max") or math.nan)
+        cg = float(r.get("cg_residual_max") or math.nan)
+        lines.append(
+            f"| {r['scene']} | {r['case'] or 'base'} | {steps} | {outcome(r['status'])} | "
+            f"{density:.2g} | {cg:.2g} |"
+        )
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
