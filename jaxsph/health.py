@@ -155,8 +155,13 @@ def _offending_particle(config: Config, state: State, status: int, rest_density:
     if status & Status.NONFINITE:
         bad = fluid & ~(np.isfinite(x).all(1) & np.isfinite(u).all(1))
     elif status & Status.OUT_OF_DOMAIN:
-        tests = tuple(map(np.asarray, escaped(config, jnp.asarray(x), jnp.asarray(fluid))))
-        bad = tests[0].any(1) | tests[1].any(1)
+        # the step checks the fluid before its buffer transitions: a fluid particle that
+        # escaped past the outflow's start is an outflow particle in the returned state
+        for candidates in (fluid, np.asarray(state.moving)):
+            tests = tuple(map(np.asarray, escaped(config, jnp.asarray(x), jnp.asarray(candidates))))
+            bad = tests[0].any(1) | tests[1].any(1)
+            if bad.any():
+                break
     elif status & Status.DENSITY_ERROR:
         error = np.abs(np.asarray(state.density) / rest_density - 1.0)
         bad = fluid & (error > config.max_density_error)
@@ -165,8 +170,9 @@ def _offending_particle(config: Config, state: State, status: int, rest_density:
     if not bad.any():
         return ""
     i = int(np.argmax(bad))
+    kind = "" if fluid[i] else f", an {Kind(int(state.kind[i])).name.lower()} particle"
     return (
-        f"offending particle: index {i} (1 of {int(bad.sum())}) at position "
+        f"offending particle: index {i} (1 of {int(bad.sum())}{kind}) at position "
         f"{np.round(x[i], 6).tolist()} with velocity {np.round(u[i], 6).tolist()}"
         + (f", {_where_escaped(config, *tests, i)}" if tests else "")
     )

@@ -337,6 +337,18 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
         {"status": np.asarray([int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1])},
     )
     assert f"index {fluid[1]} (1 of 1)" in message and "beyond the box's x range" in message
+    # the step checks the fluid before its buffer transitions, which may make the escaped
+    # particle an outflow particle: the message still finds and names it
+    relabelled = eqx.tree_at(
+        lambda s: s.kind, stopped(past), state.kind.at[fluid[1]].set(Kind.OUTFLOW)
+    )
+    message = health.failure_message(
+        config,
+        relabelled,
+        {"status": np.asarray([int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1])},
+    )
+    assert f"index {fluid[1]} (1 of 1, an outflow particle)" in message
+    assert "beyond the box's x range" in message
 
 
 def test_no_shift_carries_a_particle_across_a_surface(small):
