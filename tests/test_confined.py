@@ -26,3 +26,12 @@ def test_a_row_stores_one_record_with_its_peaks_under_the_tables_name(tmp_path):
     assert set(record["peaks"]) >= {"recirculation_over_d", "periods", "cd_max", "cl_max"}
     table = confined.markdown(tmp_path / "store")
     assert "| D/dx 5 |" in table and "5.57-5.59" in table
+
+
+def test_richardson_recovers_the_limit_and_its_order_and_refuses_noise():
+    """q = 1 + 2 dx^1.5 on unequal refinements gives 1; differences that change sign, or a
+    limit of the other sign than the finest level (a quantity in its noise), give None."""
+    dx = [1 / 10, 1 / 15, 1 / 20]
+    assert abs(confined.richardson(dx, [1 + 2 * h**1.5 for h in dx]) - 1.0) < 1e-9
+    assert confined.richardson(dx, [5.57, 5.43, 5.48]) is None
+    assert confined.richardson(dx, [0.0088, 0.0048, 0.0025]) is None

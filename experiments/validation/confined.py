@@ -154,7 +154,8 @@ def quantities(record: dict) -> dict[str, float | None]:
 def richardson(dx: list[float], values: list[float]) -> float | None:
     """The dx -> 0 limit of q = q0 + C dx^p through the three finest levels (dx descending),
     the order p solved from their differences (the levels need not refine by equal ratios),
-    or None where the differences change sign or do not shrink."""
+    or None where the differences change sign or do not shrink, or where the limit has the
+    other sign than the finest level (a quantity in the noise, like the Re 20 lift)."""
     if len(values) < 3 or any(v is None for v in values[-3:]):
         return None
     (h1, h2, h3), (q1, q2, q3) = dx[-3:], values[-3:]
@@ -172,7 +173,8 @@ def richardson(dx: list[float], values: list[float]) -> float | None:
         mid = 0.5 * (low + high)
         low, high = (mid, high) if excess(low) * excess(mid) > 0 else (low, mid)
     p = 0.5 * (low + high)
-    return q3 - (q2 - q3) / (h2**p - h3**p) * h3**p
+    limit = q3 - (q2 - q3) / (h2**p - h3**p) * h3**p
+    return limit if limit * q3 > 0 else None
 
 
 def markdown(store: pathlib.Path) -> str:
