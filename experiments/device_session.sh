@@ -6,7 +6,7 @@
 # A 2 D/U timing run first measures the seconds per step; each later row runs only if its
 # projected time fits what is left of BUDGET_S, so a row is never killed half-way (a killed
 # run returns nothing). Results land flat in $OUT (at most 8 files come back from the device):
-# device.txt, log.txt, dx20_re{100,150,60,20}.json, bench.json, bench.md (the bench is
+# device.txt, log.txt, dx20_re{100,150,60,80}.json, bench.json, bench.md (the bench is
 # skipped when the rows leave it no time): the records go into docs/figures/headline/ as they
 # are.
 #
@@ -54,12 +54,12 @@ seconds_per_unit_time=$(python3 -c "import json; s = json.load(open('$WORK/timin
 print(s['run_time_s'] / s['t_end'])")
 echo "timing: ${seconds_per_unit_time} s per D/U"
 
-# the rows' own t_end (headline.ROWS): Re 100 to 60, Re 150 to 45, Re 60 to 70, Re 20 to 20
-# (Re 80 would be a ninth file)
+# the rows' own t_end (headline.ROWS): Re 100 to 60, Re 150 to 45, Re 60 to 70, Re 80 to 45
+# (the steady rows, Re 20 and 40, ran on the CPU)
 headline 100 60
 headline 150 45
 headline 60 70
-headline 20 20
+headline 80 45
 
 if (( $(left) > 90 )); then
   timeout $(($(left) - 10)) python3 -m jaxsph bench --n $BENCH_N \
