@@ -25,6 +25,10 @@ Writes experiments/results/<name>.csv and <name>.png.
     python experiments/benchmarks/pareto.py --nx 25 50
     python experiments/benchmarks/pareto.py --scene cylinder --nx 5 6   # D/dx (5-8 min)
     python experiments/benchmarks/pareto.py --scene cylinder-strouhal --nx 5 6 8   # D/dx (~1 h)
+    python experiments/benchmarks/pareto.py --scene cylinder-strouhal --nx 8 --variants cubic \
+        --into docs/figures/pareto_cylinder_strouhal.csv     # rerun rows of a stored study
+    python experiments/benchmarks/pareto.py --scene cylinder-strouhal \
+        --table docs/figures/pareto_cylinder_strouhal.csv     # its table (the cylinder studies)
 """
 
 from __future__ import annotations
@@ -137,51 +141,146 @@ def pareto_front(rows: list[dict], error: str) -> list[dict]:
     return front
 
 
+def run_row(study: Study, nx: int, label: str, variant: dict) -> dict:
+    """One run of the study: its status, steps, times and metrics, with the error."""
+    params = {**study.fixed, study.size: nx, "snapshots": 0, **variant}
+    s = jaxsph.run(study.scene, throw=False, **params).summary
+    row = {
+        "nx": nx,
+        "variant": label,
+        "status": s["status"],
+        "steps": s["steps"],
+        "run_time_s": round(s["run_time_s"], 3),
+        "compile_time_s": round(s["compile_time_s"], 2),
+        **s.get("metrics", {}),
+    }
+    if study.reference is not None:
+        metric, reference = study.reference
+        if row.get(metric) is not None:
+            row[study.error] = abs(row[metric] - reference) / reference
+        elif row["status"] == "ok":
+            row["status"] = f"ok, no {metric}"
+    return row
+
+
+def read_rows(path: pathlib.Path) -> list[dict]:
+    """The rows of a stored CSV, numbers as floats (nx as int), empty cells dropped."""
+
+    def value(text: str):
+        try:
+            return float(text)
+        except ValueError:
+            return text
+
+    rows = []
+    for r in csv.DictReader(path.open()):
+        row = {k: value(v) for k, v in r.items() if v != ""}
+        rows.append(row | {"nx": int(row["nx"]), "variant": r["variant"], "status": r["status"]})
+    return rows
+
+
+def write_rows(path: pathlib.Path, rows: list[dict]) -> None:
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+# a stopped run's diagnoses, in the table's words (the status names them in full)
+STOPS = (
+    ("Poisson solve did not reach", "CG short of its tolerance"),
+    ("inside solid 0 (Disk", "a particle inside the body"),
+    ("left the fluid region", "a particle left the fluid"),
+)
+LABELS = {
+    "preset fast": "preset fast (the cylinder's: float32)",
+    "preset balanced": "preset balanced (defaults)",
+    "shared fast": "shared fast (float32, cfl 0.5, shifting order 1)",
+    "cubic": "cubic spline",
+    "quintic": "quintic spline",
+}
+
+
+def cell(row: dict | None, metric: str, reference: float) -> str:
+    """``run s; metric (signed error), Cd``, or where the run stopped and why."""
+    if row is None:
+        return "not run"
+    status = row["status"]
+    if status.startswith("run stopped at step"):
+        t = float(status.split("(t = ")[1].split(")")[0])
+        said = [words for key, words in STOPS if key in status]
+        if "a particle inside the body" in said:
+            said.remove("a particle left the fluid")
+        return f"stopped at t = {t:.3g}: " + ", ".join(said or [status])
+    value = row[metric]
+    return (
+        f"{row['run_time_s']:.0f}; {value:.4f} ({100 * (value / reference - 1):+.1f} %), "
+        f"{row['cd_mean']:.2f}"
+    )
+
+
+def markdown(study: Study, rows: list[dict]) -> str:
+    """The cylinder studies' table: one line per variant, one column per resolution."""
+    metric, reference = study.reference
+    resolutions = sorted({r["nx"] for r in rows})
+    labels = list(dict.fromkeys(r["variant"] for r in rows))
+    by_key = {(r["nx"], r["variant"]): r for r in rows}
+    name = metric.replace("_over_d", "/D").replace("strouhal", "St").replace("wake_length", "L")
+    header = [f"D/dx {n}: run s; {name} (error), Cd" for n in resolutions]
+    lines = ["| variant | " + " | ".join(header) + " |", "|---|" + "---|" * len(resolutions)]
+    for label in labels:
+        cells = [cell(by_key.get((n, label)), metric, reference) for n in resolutions]
+        lines.append(f"| {LABELS.get(label, label)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scene", choices=tuple(STUDIES), default="taylor-green")
     parser.add_argument("--nx", type=int, nargs="+", help="resolutions (nx or D/dx)")
+    parser.add_argument("--variants", nargs="+", metavar="LABEL", help="only these rows")
+    parser.add_argument(
+        "--into",
+        type=pathlib.Path,
+        metavar="CSV",
+        help="merge the rows into this stored CSV (replacing rows of the same nx and variant) "
+        "and draw the figure beside it",
+    )
+    parser.add_argument(
+        "--table", type=pathlib.Path, metavar="CSV", help="print the markdown table of a CSV"
+    )
     args = parser.parse_args()
     study = STUDIES[args.scene]
+    if args.table:
+        print(markdown(study, read_rows(args.table)))
+        return
     error = study.error
     variants = [(k, VARIANTS[k]) for k in study.variants]
     plan = [(f"preset {name}", {"preset": name}) for name in PRESETS] + variants
-    rows = []
+    if args.variants:
+        unknown = set(args.variants) - {label for label, _ in plan}
+        if unknown:
+            parser.error(
+                f"--variants: unknown {sorted(unknown)}; choose from {[k for k, _ in plan]}"
+            )
+        plan = [(label, v) for label, v in plan if label in args.variants]
     RESULTS.mkdir(exist_ok=True)
     name = "pareto" if args.scene == "taylor-green" else f"pareto_{args.scene.replace('-', '_')}"
+    path = args.into or RESULTS / f"{name}.csv"
+    rows = read_rows(path) if args.into else []
     for nx in args.nx or study.resolutions:
         for label, variant in plan:
-            params = {**study.fixed, study.size: nx, "snapshots": 0, **variant}
-            result = jaxsph.run(study.scene, throw=False, **params)
-            s = result.summary
-            row = {
-                "nx": nx,
-                "variant": label,
-                "status": s["status"],
-                "steps": s["steps"],
-                "run_time_s": round(s["run_time_s"], 3),
-                "compile_time_s": round(s["compile_time_s"], 2),
-                **s.get("metrics", {}),
-            }
-            if study.reference is not None:
-                metric, reference = study.reference
-                if row.get(metric) is not None:
-                    row[error] = abs(row[metric] - reference) / reference
-                elif row["status"] == "ok":
-                    row["status"] = f"ok, no {metric}"
-            rows.append(row)
+            row = run_row(study, nx, label, variant)
             print(row, flush=True)
-            with (RESULTS / f"{name}.csv").open("w", newline="") as f:
-                keys = list(dict.fromkeys(k for r in rows for k in r))
-                writer = csv.DictWriter(f, fieldnames=keys)
-                writer.writeheader()
-                writer.writerows(rows)
+            rows = [r for r in rows if (r["nx"], r["variant"]) != (nx, label)] + [row]
+            write_rows(path, rows)
     front = pareto_front(rows, error)
     print(f"Pareto front ({error}):")
     for r in front:
         line = f"  {study.size} {r['nx']:4d} {r['variant']:22s} {r['run_time_s']:8.2f} s"
         print(f"{line} {100 * r[error]:.3f} %")
-    plot(rows, front, RESULTS / f"{name}.png", error=error, size=study.size, title=study.title)
+    plot(rows, front, path.with_suffix(".png"), error=error, size=study.size, title=study.title)
 
 
 def plot(rows, front, path, *, error, size, title) -> None:
