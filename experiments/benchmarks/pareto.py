@@ -172,8 +172,10 @@ def read_rows(path: pathlib.Path) -> list[dict]:
         except ValueError:
             return text
 
+    with path.open() as f:
+        stored = list(csv.DictReader(f))
     rows = []
-    for r in csv.DictReader(path.open()):
+    for r in stored:
         row = {k: value(v) for k, v in r.items() if v != ""}
         rows.append(row | {"nx": int(row["nx"]), "variant": r["variant"], "status": r["status"]})
     return rows

@@ -95,7 +95,8 @@ def _outcome(status: str, value: str | float | None, digits: int, stop: bool = T
 def table(store: pathlib.Path) -> str:
     """Each case with and without the term: St, Cd, the capped fraction."""
     stored = json.loads(store.read_text())
-    trade = {(int(r["nx"]), r["variant"]): r for r in csv.DictReader(TRADE.open())}
+    with TRADE.open() as f:
+        trade = {(int(r["nx"]), r["variant"]): r for r in csv.DictReader(f)}
     williamson = STUDY.reference[1]
     r = f"R {stored['rows'][0]['shifting_clumping']:g}"
     lines = [
