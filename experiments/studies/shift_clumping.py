@@ -88,7 +88,8 @@ def run(clumping: float, out: pathlib.Path) -> None:
 def _outcome(status: str, value: str | float | None, digits: int, stop: bool = True) -> str:
     """The value, or where the run stopped (``stop``; else a dash)."""
     if not status.startswith("ok"):
-        return "stops at " + status.split(":")[0].removeprefix("run stopped at ") if stop else "-"
+        t = float(status.split("(t = ")[1].split(")")[0])
+        return f"stops at t = {t:.3g}" if stop else "-"
     return f"{float(value):.{digits}f}"
 
 
@@ -122,7 +123,10 @@ def table(store: pathlib.Path) -> str:
             + " |"
         )
     lines.append("")
-    lines.append(f"Williamson's St at Re 100: {williamson:.4f}; commit {stored['commit']}.")
+    lines.append(
+        f"Williamson's St at Re 100: {williamson:.4f}. Measured on: 2-core x86 CPU VM, float64, "
+        f"commit {stored['commit']}, beside other jobs."
+    )
     return "\n".join(lines)
 
 
