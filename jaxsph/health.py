@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from typing import TYPE_CHECKING
 
 import jax
@@ -142,6 +143,13 @@ def failure_message(
     if where:
         parts.append(where)
     return ". ".join(parts)
+
+
+def stopped_at(status: str) -> tuple[int, float] | None:
+    """(step, time) of a stopped run's status (``failure_message``, also cut short), or None
+    for another status."""
+    stop = re.match(r"run stopped at step (\d+) \(t = ([0-9.eE+-]+)\)", status)
+    return (int(stop[1]), float(stop[2])) if stop else None
 
 
 def _offending_particle(config: Config, state: State, status: int, rest_density: float) -> str:

@@ -326,6 +326,7 @@ def test_a_particle_inside_the_body_or_beyond_the_box_stops_the_run_saying_where
         {"status": np.asarray([0, int(Status.OUT_OF_DOMAIN)]), "time": np.asarray([0.1, 0.2])},
     )
     assert "run stopped at step 2 (t = 0.2)" in message and "reduce the time step" in message
+    assert health.stopped_at(message) == (2, 0.2) and health.stopped_at("ok") is None
     assert f"index {fluid[0]} (1 of 1)" in message and "0.6 dx inside solid" in message
     assert "Disk(" in message
     # beyond the box on the bounded x axis

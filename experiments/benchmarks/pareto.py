@@ -41,6 +41,7 @@ import pathlib
 import jax
 
 import jaxsph
+from jaxsph import health
 from jaxsph.scenes import PRESETS
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
@@ -209,12 +210,12 @@ def cell(row: dict | None, metric: str, reference: float) -> str:
     if row is None:
         return "not run"
     status = row["status"]
-    if status.startswith("run stopped at step"):
-        t = float(status.split("(t = ")[1].split(")")[0])
+    stop = health.stopped_at(status)
+    if stop:
         said = [words for key, words in STOPS if key in status]
-        if "a particle inside the body" in said:
-            said.remove("a particle left the fluid")
-        return f"stopped at t = {t:.3g}: " + ", ".join(said or [status])
+        if "a particle inside the body" in said:  # the more precise of the two
+            said = [words for words in said if words != "a particle left the fluid"]
+        return f"stopped at t = {stop[1]:.3g}: " + ", ".join(said or [status])
     value = row[metric]
     return (
         f"{row['run_time_s']:.0f}; {value:.4f} ({100 * (value / reference - 1):+.1f} %), "

@@ -21,7 +21,6 @@ import argparse
 import itertools
 import json
 import pathlib
-import re as regex
 import subprocess
 import sys
 import time
@@ -30,7 +29,7 @@ import warnings
 import jax
 import numpy as np
 
-from jaxsph import driver, scenes
+from jaxsph import driver, health, scenes
 from jaxsph.cli import parse_assignments
 from jaxsph.diagnostics import MeasurementWarning
 
@@ -115,9 +114,9 @@ def markdown(files: list[pathlib.Path]) -> str:
             r = match[0]
             cells.append(f"{r['min_pct']:+.2f} / {r['max_pct']:+.2f} / {r['final_pct']:+.2f}")
             cells.append("-" if r["drift_1du_pct"] is None else f"{r['drift_1du_pct']:+.2f}")
-            stop = regex.match(r"run stopped at step \d+ \(t = ([0-9.]+)\)", r["status"])
+            stop = health.stopped_at(r["status"])
             if stop:  # the drift is of the whole run, so there is none
-                cells[-1] = f"stops at t = {float(stop.group(1)):.3g}"
+                cells[-1] = f"stops at t = {stop[1]:.3g}"
             elif not r["status"].startswith("ok"):
                 cells[-1] += f" ({r['status']})"
         lines.append("| " + " | ".join(cells) + " |")

@@ -17,12 +17,12 @@ import argparse
 import csv
 import json
 import pathlib
-import subprocess
 import sys
 
 import jax
 
 import jaxsph
+from jaxsph import health, io
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
 
@@ -77,9 +77,7 @@ def run(clumping: float, out: pathlib.Path) -> None:
             }
         )
         print(json.dumps(rows[-1]), flush=True)
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
-    ).stdout.strip()
+    commit = (io.code_version()["commit"] or "")[:7]
     command = "python experiments/studies/shift_clumping.py " + " ".join(sys.argv[1:])
     out.write_text(json.dumps({"commit": commit, "command": command, "rows": rows}, indent=1))
     print(f"wrote {out}")
@@ -88,8 +86,7 @@ def run(clumping: float, out: pathlib.Path) -> None:
 def _outcome(status: str, value: str | float | None, digits: int, stop: bool = True) -> str:
     """The value, or where the run stopped (``stop``; else a dash)."""
     if not status.startswith("ok"):
-        t = float(status.split("(t = ")[1].split(")")[0])
-        return f"stops at t = {t:.3g}" if stop else "-"
+        return f"stops at t = {health.stopped_at(status)[1]:.3g}" if stop else "-"
     return f"{float(value):.{digits}f}"
 
 

@@ -20,13 +20,13 @@ import argparse
 import csv
 import math
 import pathlib
-import re as regex
 import time
 
 import jax
 import numpy as np
 
 import jaxsph
+from jaxsph import health
 
 jax.config.update("jax_enable_x64", True)  # float64, the default precision, needs it
 
@@ -160,11 +160,11 @@ DIAGNOSES = (
 
 def outcome(status: str) -> str:
     """``ok``, or where the run stopped and the diagnoses of its status."""
-    if status == "ok" or not status.startswith("run stopped at step"):
+    stop = health.stopped_at(status)
+    if stop is None:
         return status
-    step, t = regex.match(r"run stopped at step (\d+) \(t = ([0-9.e+-]+)\)", status).groups()
     found = "; ".join(label for key, label in DIAGNOSES if key in status)
-    return f"stopped at step {step} (t = {float(t):.3g}): {found or status}"
+    return f"stopped at step {stop[0]} (t = {stop[1]:.3g}): {found or status}"
 
 
 def markdown(rows: list[dict]) -> str:
