@@ -6,13 +6,16 @@ relative to the body's mean), ``cd_control_volume_mean`` (the momentum the step 
 fluid in a ring around the body, ``diagnostics.control_volume_force``) and
 ``cd_channel_balance`` (the x-momentum the channel loses between two sections), with L/D or St.
 ``--ring INNER OUTER`` (in body radii, repeatable) reruns the finest case with other rings of
-the control volume: in the continuum the force does not depend on it. Writes
-experiments/results/drag_estimators.json (and ``--name``).
+the control volume: in the continuum the force does not depend on it. Stores the rows with
+the command, commit and machine in ``--store`` (default experiments/results/NAME.json);
+``--table FILE...`` prints the markdown table of docs/validation/reliability.md from stored
+records.
 
     python experiments/studies/drag_estimators.py --re 20 40 --resolution 5 10 15 20 \
         --set t_end=30 --set average_window=5
     python experiments/studies/drag_estimators.py --re 20 --resolution 5 --ring 1.5 2.5 \
         --ring 3 5 --set t_end=20 --set average_window=5
+    python experiments/studies/drag_estimators.py --table docs/figures/drag_estimators/*.json
 """
 
 from __future__ import annotations
@@ -20,14 +23,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import pathlib
-import subprocess
+import platform
+import sys
 import time
 import warnings
 
 import jax
 
-from jaxsph import diagnostics, driver, scenes
+from jaxsph import diagnostics, driver, io, scenes
 from jaxsph.cli import parse_assignments
 from jaxsph.diagnostics import MeasurementWarning
 
@@ -64,6 +69,8 @@ def run(values: dict, ring: tuple[float, float] | None = None) -> dict:
     return {
         "re": values["re"],
         "resolution": values["resolution"],
+        "budget_relaxation": scene.values["budget_relaxation"],
+        "shifting_model": scene.values["shifting_model"],
         "ring": [v / scene.geometry["radius"] for v in _ring(scene)],
         "status": result.summary["status"][:60],
         "particles": result.summary["particles"],
@@ -77,6 +84,48 @@ def _ring(scene) -> tuple[float, float]:
     return volume.inner, volume.outer
 
 
+def _against(value: float | None, reference: float | None) -> str:
+    """``value`` with its difference to ``reference`` in %."""
+    if value is None:
+        return "-"
+    if not reference:
+        return f"{value:.3f}"
+    return f"{value:.3f} ({100.0 * (value / reference - 1.0):+.1f} %)"
+
+
+def table(paths: list[pathlib.Path]) -> str:
+    """The rows of the stored records, each with the two checks against ``cd_mean``."""
+    lines = [
+        "| Re | D/dx | budget source | `cd_mean` | `cd_control_volume_mean` "
+        "| `cd_channel_balance` | L/D or St |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    commits = set()
+    for path in paths:
+        record = json.loads(path.read_text())
+        commits.add(record["commit"])
+        for row in record["rows"]:
+            if row["ring"] != record["rows"][0]["ring"]:
+                continue  # the ring study's rows: same Re and D/dx, other control volumes
+            cd = row["cd_mean"]
+            shape = (
+                f"St {row['strouhal']:.4f}"
+                if row.get("strouhal") is not None
+                else f"L/D {row['wake_length_over_d']:.3f}"
+                if row.get("wake_length_over_d") is not None
+                else "-"
+            )
+            if not row["status"].startswith("ok"):
+                shape += f", status {row['status']}"
+            lines.append(
+                f"| {row['re']:g} | {row['resolution']} | {row['budget_relaxation']:g} | "
+                f"{cd:.3f} | {_against(row['cd_control_volume_mean'], cd)} | "
+                f"{_against(row['cd_channel_balance'], cd)} | {shape} |"
+            )
+    lines += ["", f"Commits {', '.join(sorted(commits))}."]
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--re", type=float, nargs="+", default=[20.0, 40.0])
@@ -84,11 +133,13 @@ def main() -> None:
     parser.add_argument("--ring", type=float, nargs=2, action="append", metavar=("IN", "OUT"))
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
     parser.add_argument("--name", default="drag_estimators")
+    parser.add_argument("--store", type=pathlib.Path, help="the record (default: results/NAME)")
+    parser.add_argument("--table", type=pathlib.Path, nargs="+", metavar="FILE")
     args = parser.parse_args()
+    if args.table:
+        print(table(args.table))
+        return
     overrides = parse_assignments(args.set)
-    commit = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
-    ).stdout.strip()
     rows = []
     for re in args.re:
         for resolution in args.resolution:
@@ -98,9 +149,18 @@ def main() -> None:
             values = {**overrides, "re": re, "resolution": max(args.resolution)}
             rows.append(run(values, tuple(ring)))
             print(json.dumps(rows[-1]), flush=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    record = {"commit": commit, "overrides": overrides, "rows": rows}
-    (RESULTS / f"{args.name}.json").write_text(json.dumps(record, indent=1))
+    store = args.store or RESULTS / f"{args.name}.json"
+    store.parent.mkdir(parents=True, exist_ok=True)
+    record = {
+        "commit": (io.code_version()["commit"] or "")[:7],
+        "command": "python experiments/studies/drag_estimators.py " + " ".join(sys.argv[1:]),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, jax device "
+        f"{jax.devices()[0].device_kind}",
+        "overrides": overrides,
+        "rows": rows,
+    }
+    store.write_text(json.dumps(record, indent=1))
+    print(f"wrote {store}")
 
 
 if __name__ == "__main__":
