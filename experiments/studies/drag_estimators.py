@@ -15,7 +15,8 @@ records.
         --set t_end=30 --set average_window=5
     python experiments/studies/drag_estimators.py --re 20 --resolution 5 --ring 1.5 2.5 \
         --ring 3 5 --set t_end=20 --set average_window=5
-    python experiments/studies/drag_estimators.py --table docs/figures/drag_estimators/*.json
+    python experiments/studies/drag_estimators.py --table docs/figures/drag_estimators/*.json \
+        docs/figures/headline/dx*_re*[0-9].json     # with the headline runs' summaries
 """
 
 from __future__ import annotations
@@ -93,35 +94,53 @@ def _against(value: float | None, reference: float | None) -> str:
     return f"{value:.3f} ({100.0 * (value / reference - 1.0):+.1f} %)"
 
 
+def _summary_row(summary: dict) -> dict:
+    """A table row from a run's summary.json (a headline record)."""
+    defaults = scenes.get("cylinder").defaults
+    return {
+        "re": summary["params"]["re"],
+        "resolution": summary["params"]["resolution"],
+        "budget_relaxation": summary["params"].get(
+            "budget_relaxation", defaults["budget_relaxation"]
+        ),
+        "status": summary["status"],
+        **{k: summary["metrics"].get(k) for k in KEYS},
+    }
+
+
 def table(paths: list[pathlib.Path]) -> str:
-    """The rows of the stored records, each with the two checks against ``cd_mean``."""
+    """The rows of the stored records (this study's, or runs' summary.json files such as the
+    headline records), each with the two checks against ``cd_mean``."""
     lines = [
         "| Re | D/dx | budget source | `cd_mean` | `cd_control_volume_mean` "
         "| `cd_channel_balance` | L/D or St |",
         "|---|---|---|---|---|---|---|",
     ]
-    commits = set()
+    commits, rows = set(), []
     for path in paths:
         record = json.loads(path.read_text())
-        commits.add(record["commit"])
-        for row in record["rows"]:
-            if row["ring"] != record["rows"][0]["ring"]:
-                continue  # the ring study's rows: same Re and D/dx, other control volumes
-            cd = row["cd_mean"]
-            shape = (
-                f"St {row['strouhal']:.4f}"
-                if row.get("strouhal") is not None
-                else f"L/D {row['wake_length_over_d']:.3f}"
-                if row.get("wake_length_over_d") is not None
-                else "-"
-            )
-            if not row["status"].startswith("ok"):
-                shape += f", status {row['status']}"
-            lines.append(
-                f"| {row['re']:g} | {row['resolution']} | {row['budget_relaxation']:g} | "
-                f"{cd:.3f} | {_against(row['cd_control_volume_mean'], cd)} | "
-                f"{_against(row['cd_channel_balance'], cd)} | {shape} |"
-            )
+        commits.add(record["commit"][:7])
+        if "rows" in record:
+            # the ring study's rows (same Re and D/dx, other rings) are not the table's
+            rows += [r for r in record["rows"] if r["ring"] == record["rows"][0]["ring"]]
+        else:
+            rows.append(_summary_row(record))
+    for row in sorted(rows, key=lambda r: (r["resolution"], r["re"], -r["budget_relaxation"])):
+        cd = row["cd_mean"]
+        shape = (
+            f"St {row['strouhal']:.4f}"
+            if row.get("strouhal") is not None
+            else f"L/D {row['wake_length_over_d']:.3f}"
+            if row.get("wake_length_over_d") is not None
+            else "-"
+        )
+        if not row["status"].startswith("ok"):
+            shape += f", status {row['status']}"
+        lines.append(
+            f"| {row['re']:g} | {row['resolution']} | {row['budget_relaxation']:g} | "
+            f"{cd:.3f} | {_against(row['cd_control_volume_mean'], cd)} | "
+            f"{_against(row['cd_channel_balance'], cd)} | {shape} |"
+        )
     lines += ["", f"Commits {', '.join(sorted(commits))}."]
     return "\n".join(lines)
 
