@@ -1,14 +1,16 @@
 #!/usr/bin/env bash
 # One prepared GPU script, sized for a single 10-minute command: the D/dx 20 shedding rows of
-# the cylinder's headline table (experiments/validation/headline.py: the 10 D + 12 D x 20 D
-# channel, blockage 0.05, the default numerics), then `jaxsph bench` on the GPU.
+# the cylinder's headline table that docs/figures/headline/ does not hold yet
+# (experiments/validation/headline.py: the 10 D + 12 D x 20 D channel, blockage 0.05, the
+# default numerics), the Re derivatives of the shedding St and drag
+# (experiments/studies/shedding_sensitivity.py), then `jaxsph bench` on the GPU.
 #
 # A 2 D/U timing run first measures the seconds per step; each later row runs only if its
 # projected time fits what is left of BUDGET_S, so a row is never killed half-way (a killed
 # run returns nothing). Results land flat in $OUT (at most 8 files come back from the device):
-# device.txt, log.txt, dx20_re{100,150,60,80}.json, bench.json, bench.md (the bench is
-# skipped when the rows leave it no time): the records go into docs/figures/headline/ as they
-# are.
+# device.txt, log.txt, dx20_re{100,150,60,80}.json, shedding_sensitivity.json, bench.json,
+# bench.md (what finds no time left is skipped): the records go into docs/figures/headline/
+# and docs/figures/ as they are.
 #
 #   bash experiments/device_session.sh               # on the device, from the repository root
 #   DRY=1 OUT=/tmp/dry bash experiments/device_session.sh   # CPU rehearsal: headline --quick, bench 2,500
@@ -34,6 +36,10 @@ cat "$OUT/device.txt"
 seconds_per_unit_time=""
 headline() {
   local re=$1 t_end=$2 need
+  if [[ -e docs/figures/headline/dx20_re$re.json && ${DRY:-0} != 1 ]]; then
+    echo "skip Re $re: stored"
+    return
+  fi
   (( ${#QUICK[@]} )) && t_end=4
   need=$(python3 -c "print(int(${seconds_per_unit_time:-0} * $t_end * 1.15 + 60))")
   if (( need > $(left) )); then
@@ -60,6 +66,12 @@ headline 100 60
 headline 150 45
 headline 60 70
 headline 80 45
+
+# the ensemble slope against a sweep (Re 80-120) at D/dx 10; its record is written whole
+if (( $(left) > 240 )); then
+  timeout $(($(left) - 100)) python3 experiments/studies/shedding_sensitivity.py --wrt re \
+    --repeats 6 --sweep-repeats 4 "${QUICK[@]}" --out "$OUT/shedding_sensitivity.json"
+fi
 
 if (( $(left) > 90 )); then
   timeout $(($(left) - 10)) python3 -m jaxsph bench --n $BENCH_N \

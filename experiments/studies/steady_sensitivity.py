@@ -18,6 +18,7 @@ docs table from it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import time
@@ -49,32 +50,44 @@ CHANNEL = {
 PERTURBATION = 0.1
 
 
-def study(name: str, repeats: int, channel: dict) -> dict:
-    p0, step = PARAMETERS[name]
+def study(
+    name: str,
+    repeats: int,
+    channel: dict,
+    parameters: dict = PARAMETERS,
+    outputs: tuple[str, ...] = OUTPUTS,
+    perturbation: float = PERTURBATION,
+    sweep_repeats: int = 2,
+) -> dict:
+    """The ensemble estimate of d<output>/d<name> about ``parameters[name]`` against a line
+    fitted to an independent sweep over p0 +- 2 steps (5 values, ``sweep_repeats`` other seeds
+    each)."""
+    p0, step = parameters[name]
     base = {**channel, name: p0}
     start = time.perf_counter()
     estimate = ensemble.ensemble_gradient(
         "cylinder",
-        OUTPUTS,
+        outputs,
         [name],
         params=base,
         relative_step=step,
         points=3,
         repeats=repeats,
-        perturbation=PERTURBATION,
+        perturbation=perturbation,
     )
     ensemble_s = time.perf_counter() - start
     delta = step * abs(p0)
     values = [p0 + k * delta for k in (-2, -1, 0, 1, 2)]
-    fixed = {**channel, "perturbation": PERTURBATION}
+    fixed = {**channel, "perturbation": perturbation}
     fixed.pop(name, None)
     start = time.perf_counter()
-    seeds = list(range(repeats, repeats + 2))  # not the ensemble's seeds: independent members
+    # not the ensemble's seeds: independent members
+    seeds = list(range(repeats, repeats + sweep_repeats))
     runs = sweep.sweep("cylinder", {name: values, "seed": seeds}, fixed)
     sweep_s = time.perf_counter() - start
-    rows = [{k: r.get(k) for k in (name, "seed", "status", *OUTPUTS)} for r in runs.rows]
+    rows = [{k: r.get(k) for k in (name, "seed", "status", *outputs)} for r in runs.rows]
     out = {"p0": p0, "delta": delta, "ensemble_s": round(ensemble_s), "sweep_s": round(sweep_s)}
-    for of in OUTPUTS:
+    for of in outputs:
         good = [r for r in rows if r["status"] == "ok" and r[of] is not None]
         fit = ensemble.slope_fit([r[name] for r in good], [r[of] for r in good])
         est = estimate["outputs"][of]
@@ -84,14 +97,15 @@ def study(name: str, repeats: int, channel: dict) -> dict:
     return out
 
 
-def table(record: dict) -> str:
+def table(record: dict, outputs: tuple[str, ...] = OUTPUTS) -> str:
+    """The docs table of a stored record: each parameter's ensemble slope against the sweep's."""
     lines = [
-        "| parameter | p0 | output | ensemble (3 x R members) | sweep (5 x 2 members) | "
+        "| parameter | p0 | output | ensemble (3 x R members) | sweep (5 x S members) | "
         "ensemble / sweep | one run's scatter | ensemble, sweep wall time |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, entry in record["parameters"].items():
-        for of in OUTPUTS:
+        for of in outputs:
             e, s = entry[of]["ensemble"], entry[of]["sweep"]
             ratio = e["derivative"] / s["derivative"]
             lines.append(
@@ -103,27 +117,54 @@ def table(record: dict) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """A study's set-up: the channel, p0 and relative step of each parameter, the outputs, the
+    members' displacement in dx, where the record goes and what ``--quick`` changes."""
+
+    script: str
+    channel: dict
+    parameters: dict
+    outputs: tuple[str, ...]
+    perturbation: float
+    record: pathlib.Path
+    quick: dict
+
+
+STEADY = Case(
+    script="experiments/studies/steady_sensitivity.py",
+    channel=CHANNEL,
+    parameters=PARAMETERS,
+    outputs=OUTPUTS,
+    perturbation=PERTURBATION,
+    record=RECORD,
+    quick={"resolution": 5, "t_end": 20.0, "average_window": 5.0},
+)
+
+
+def main(case: Case = STEADY) -> None:
+    """Run the study of ``case`` for each ``--wrt`` parameter into its record, or print the
+    record's table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--wrt", nargs="+", choices=list(PARAMETERS), default=list(PARAMETERS))
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--quick", action="store_true", help="D/dx 5 to t = 20 (a smoke test)")
-    parser.add_argument("--out", type=pathlib.Path, default=RECORD)
+    names = list(case.parameters)
+    parser.add_argument("--wrt", nargs="+", choices=names, default=names)
+    parser.add_argument("--repeats", type=int, default=3, help="members per ensemble value")
+    parser.add_argument("--sweep-repeats", type=int, default=2, help="members per sweep value")
+    parser.add_argument("--quick", action="store_true", help=f"a smoke test: {case.quick}")
+    parser.add_argument("--out", type=pathlib.Path, default=case.record)
     parser.add_argument("--table", action="store_true", help="print the table of --out")
     args = parser.parse_args()
     if args.table:
-        print(table(json.loads(args.out.read_text())))
+        print(table(json.loads(args.out.read_text()), case.outputs))
         return
-    channel = dict(CHANNEL)
-    if args.quick:
-        channel.update(resolution=5, t_end=20.0, average_window=5.0)
+    channel = {**case.channel, **(case.quick if args.quick else {})}
     record = {
-        "command": "python experiments/studies/steady_sensitivity.py "
-        + f"--wrt {' '.join(args.wrt)} --repeats {args.repeats}"
+        "command": f"python {case.script} --wrt {' '.join(args.wrt)} --repeats {args.repeats}"
+        + f" --sweep-repeats {args.sweep_repeats}"
         + (" --quick" if args.quick else ""),
         **io.code_version(),
         "channel": channel,
-        "perturbation_dx": PERTURBATION,
+        "perturbation_dx": case.perturbation,
         "machine": f"{jax.devices()[0].platform}, {jax.local_device_count()} device(s)",
         "parameters": {},
     }
@@ -132,10 +173,19 @@ def main() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MeasurementWarning)
         for name in args.wrt:
-            record["parameters"][name] = study(name, args.repeats, channel)
-            record["parameters"][name]["commit"] = record["commit"]
+            entry = study(
+                name,
+                args.repeats,
+                channel,
+                case.parameters,
+                case.outputs,
+                case.perturbation,
+                args.sweep_repeats,
+            )
+            record["parameters"][name] = {**entry, "commit": record["commit"]}
+            args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(record, indent=1) + "\n")
-            print(table(record), flush=True)
+            print(table(record, case.outputs), flush=True)
 
 
 if __name__ == "__main__":
