@@ -6,8 +6,8 @@ Re 100 at D/dx 10 in the default channel (4 D + 8 D x 10 D, blockage 0.1), kicke
 statistics over t = 40-100: 60 D/U, about 10 shedding periods. The ensemble: 3 values, p0 and
 p0 +- 10 % (alpha: 0.05 +- 0.025), ``--repeats`` members each displaced by 1e-3 dx, which a
 shedding run decorrelates within a few periods; the sweep: 5 values over p0 +- 2 steps (Re
-80-120), 2 members each with other seeds, fitted by a line. Writes
-docs/figures/shedding_sensitivity.json; ``--table`` prints the docs table from it.
+80-120), ``--sweep-repeats`` members each (default 2) with other seeds, fitted by a line.
+Writes docs/figures/shedding_sensitivity.json; ``--table`` prints the docs table from it.
 
     python experiments/studies/shedding_sensitivity.py --wrt re --repeats 4
     python experiments/studies/shedding_sensitivity.py --wrt re --repeats 2 --quick

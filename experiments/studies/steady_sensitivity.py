@@ -50,18 +50,36 @@ CHANNEL = {
 PERTURBATION = 0.1
 
 
-def study(
-    name: str,
-    repeats: int,
-    channel: dict,
-    parameters: dict = PARAMETERS,
-    outputs: tuple[str, ...] = OUTPUTS,
-    perturbation: float = PERTURBATION,
-    sweep_repeats: int = 2,
-) -> dict:
-    """The ensemble estimate of d<output>/d<name> about ``parameters[name]`` against a line
-    fitted to an independent sweep over p0 +- 2 steps (5 values, ``sweep_repeats`` other seeds
-    each)."""
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """A study's set-up: the channel, p0 and relative step of each parameter, the outputs, the
+    members' displacement in dx, where the record goes and what ``--quick`` changes."""
+
+    script: str
+    channel: dict
+    parameters: dict
+    outputs: tuple[str, ...]
+    perturbation: float
+    record: pathlib.Path
+    quick: dict
+
+
+STEADY = Case(
+    script="experiments/studies/steady_sensitivity.py",
+    channel=CHANNEL,
+    parameters=PARAMETERS,
+    outputs=OUTPUTS,
+    perturbation=PERTURBATION,
+    record=RECORD,
+    quick={"resolution": 5, "t_end": 20.0, "average_window": 5.0},
+)
+
+
+def study(case: Case, name: str, repeats: int, channel: dict, sweep_repeats: int = 2) -> dict:
+    """The ensemble estimate of d<output>/d<name> about ``case.parameters[name]`` in
+    ``channel`` against a line fitted to an independent sweep over p0 +- 2 steps (5 values,
+    ``sweep_repeats`` other seeds each)."""
+    parameters, outputs, perturbation = case.parameters, case.outputs, case.perturbation
     p0, step = parameters[name]
     base = {**channel, name: p0}
     start = time.perf_counter()
@@ -117,31 +135,6 @@ def table(record: dict, outputs: tuple[str, ...] = OUTPUTS) -> str:
     return "\n".join(lines)
 
 
-@dataclasses.dataclass(frozen=True)
-class Case:
-    """A study's set-up: the channel, p0 and relative step of each parameter, the outputs, the
-    members' displacement in dx, where the record goes and what ``--quick`` changes."""
-
-    script: str
-    channel: dict
-    parameters: dict
-    outputs: tuple[str, ...]
-    perturbation: float
-    record: pathlib.Path
-    quick: dict
-
-
-STEADY = Case(
-    script="experiments/studies/steady_sensitivity.py",
-    channel=CHANNEL,
-    parameters=PARAMETERS,
-    outputs=OUTPUTS,
-    perturbation=PERTURBATION,
-    record=RECORD,
-    quick={"resolution": 5, "t_end": 20.0, "average_window": 5.0},
-)
-
-
 def main(case: Case = STEADY) -> None:
     """Run the study of ``case`` for each ``--wrt`` parameter into its record, or print the
     record's table."""
@@ -173,15 +166,7 @@ def main(case: Case = STEADY) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", MeasurementWarning)
         for name in args.wrt:
-            entry = study(
-                name,
-                args.repeats,
-                channel,
-                case.parameters,
-                case.outputs,
-                case.perturbation,
-                args.sweep_repeats,
-            )
+            entry = study(case, name, args.repeats, channel, args.sweep_repeats)
             record["parameters"][name] = {**entry, "commit": record["commit"]}
             args.out.parent.mkdir(parents=True, exist_ok=True)
             args.out.write_text(json.dumps(record, indent=1) + "\n")
